@@ -184,7 +184,7 @@ class PlannerConfig:
     stall: int = 1
     adaptive: bool = True
     connectivity: int = 8
-    heuristic: str = "goal"
+    heuristic: str = "progress"
     seed: int | None = None
 
     def kwargs(self) -> dict:
@@ -224,7 +224,7 @@ def parse_planner(t: Table) -> PlannerConfig:
         stall=p.int("stall", d.stall, lo=1),
         adaptive=p.bool("adaptive", d.adaptive),
         connectivity=_connectivity(p, d.connectivity),
-        heuristic=p.str("heuristic", d.heuristic, choices={"goal", "paper"}),
+        heuristic=p.str("heuristic", d.heuristic, choices={"progress", "goal", "euclid", "paper"}),
         seed=seed,
     )
 
