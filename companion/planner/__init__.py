@@ -14,7 +14,7 @@ Examples
 >>> r.status, r.cells[0], r.cells[-1], round(r.length, 3)
 ('ok', (2, 0), (2, 4), 6.828)
 >>> r.waypoints
-[(2, 0), (4, 1), (4, 3), (2, 4)]
+[(2, 0), (0, 1), (0, 3), (2, 4)]
 
 (the wall at column 2 forbids the diagonal past its ends: 4 x 1 + 2 x sqrt 2.)
 """
