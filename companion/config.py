@@ -9,6 +9,7 @@ emulator's scenario files, so both report bad input the same way::
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -234,4 +235,188 @@ def _connectivity(p: Table, default: int) -> int:
     value = p.int("connectivity", default)
     if value not in (4, 8):
         raise p.error("connectivity", f"expected 4 or 8, got {value}")
+    return value
+
+
+# --------------------------------------------------------------------------
+# The companion's fleet config (config/fleet.toml)
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FishConfig:
+    """One vehicle the companion serves."""
+
+    id: int
+    connection: str
+    goal: Cell
+    priority: int
+    speed_mps: float
+    signing_key: bytes | None = None
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    mode: str = "peer"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    config_file: Path | None = None
+    fleet_key: bytes | None = None
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    """Behaviour of the per-fish loop; times in seconds, distances in metres."""
+
+    arm: bool = True
+    safety_margin_s: float = 2.0
+    replan_debounce_s: float = 0.3
+    off_path_margin_m: float = 1.5
+    obstacle_near_path_cells: int = 1
+    position_timeout_s: float = 120.0
+    link_lost_s: float = 3.0
+    release_after_s: float = 30.0
+    max_replans_per_min: int = 30
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    source: str
+    fleet: str
+    grid: GridSpec
+    chart: Path | None
+    planner: PlannerConfig
+    companion: CompanionConfig
+    zenoh: ZenohConfig
+    fish: tuple[FishConfig, ...]
+
+    def select(self, ids) -> FleetConfig:
+        """The same config restricted to the given fish ids (``--fish``)."""
+        ids = set(ids)
+        unknown = ids - {f.id for f in self.fish}
+        if unknown:
+            raise ConfigError(f"{self.source}: --fish {sorted(unknown)}: no such fish in the config")
+        return FleetConfig(self.source, self.fleet, self.grid, self.chart, self.planner,
+                           self.companion, self.zenoh, tuple(f for f in self.fish if f.id in ids))
+
+
+def load_fleet(path) -> FleetConfig:
+    """Load and validate a fleet config; every problem is a `ConfigError` naming file and field."""
+    t = load_toml(path)
+    fleet = t.str("fleet", "shoal")
+    if not fleet or any(ch in fleet for ch in "/*?$# "):
+        raise t.error("fleet", f"must be a non-empty name without '/', '*', '?', '$', '#' or spaces, got {fleet!r}")
+    grid = parse_grid(t)
+    chart = t.table("grid").path("chart", None)
+    fish = _parse_fish(t, grid)
+    return FleetConfig(
+        source=t.source,
+        fleet=fleet,
+        grid=grid,
+        chart=chart,
+        planner=parse_planner(t),
+        companion=_parse_companion(t),
+        zenoh=_parse_zenoh(t),
+        fish=fish,
+    )
+
+
+def _parse_companion(t: Table) -> CompanionConfig:
+    c = t.table("companion")
+    d = CompanionConfig()
+    return CompanionConfig(
+        arm=c.bool("arm", d.arm),
+        safety_margin_s=c.float("safety_margin_s", d.safety_margin_s, lo=0.0, hi=600.0),
+        replan_debounce_s=c.float("replan_debounce_s", d.replan_debounce_s, lo=0.0, hi=60.0),
+        off_path_margin_m=c.float("off_path_margin_m", d.off_path_margin_m, lo=0.1),
+        obstacle_near_path_cells=c.int("obstacle_near_path_cells", d.obstacle_near_path_cells, lo=0, hi=10),
+        position_timeout_s=c.float("position_timeout_s", d.position_timeout_s, lo=1.0),
+        link_lost_s=c.float("link_lost_s", d.link_lost_s, lo=0.5),
+        release_after_s=c.float("release_after_s", d.release_after_s, lo=0.0),
+        max_replans_per_min=c.int("max_replans_per_min", d.max_replans_per_min, lo=1),
+    )
+
+
+def _parse_zenoh(t: Table) -> ZenohConfig:
+    z = t.table("zenoh")
+    d = ZenohConfig()
+    listen = tuple(_endpoints(z, "listen", list(d.listen)))
+    connect = tuple(_endpoints(z, "connect", []))
+    return ZenohConfig(
+        mode=z.str("mode", d.mode, choices={"peer", "client", "router"}),
+        listen=listen,
+        connect=connect,
+        config_file=z.path("config_file", None),
+        fleet_key=read_key(z, "fleet_key", min_len=16),
+    )
+
+
+def _endpoints(z: Table, key: str, default: list) -> list[str]:
+    value = z.list(key, default)
+    for i, ep in enumerate(value):
+        if not isinstance(ep, str) or "/" not in ep:
+            raise z.error(f"{key}[{i}]", f"expected an endpoint like 'tcp/127.0.0.1:7447', got {ep!r}")
+    return value
+
+
+def _parse_fish(t: Table, grid: GridSpec) -> tuple[FishConfig, ...]:
+    tables = t.tables("fish")
+    if not tables:
+        raise t.error("fish", "at least one [[fish]] is required")
+    out: list[FishConfig] = []
+    for f in tables:
+        fid = f.int("id", lo=1, hi=255)
+        if any(o.id == fid for o in out):
+            raise f.error("id", f"fish id {fid} appears twice")
+        out.append(FishConfig(
+            id=fid,
+            connection=f.str("connection"),
+            goal=_parse_goal(f, grid),
+            priority=f.int("priority", fid),
+            speed_mps=f.float("speed_mps", 0.8, lo=0.01, hi=20.0),
+            signing_key=read_key(f, "signing_key", exact_len=32),
+        ))
+    return tuple(out)
+
+
+def _parse_goal(f: Table, grid: GridSpec) -> Cell:
+    """``goal = [row, col]``, or ``goal_latlon = [lat, lon]`` converted to the cell that holds it."""
+    if f.has("goal_latlon"):
+        ll = f.list("goal_latlon")
+        if len(ll) not in (2, 3) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in ll):
+            raise f.error("goal_latlon", f"expected [lat, lon] or [lat, lon, depth], got {ll!r}")
+        cell = grid.latlon_to_cell(float(ll[0]), float(ll[1]))
+        if not grid.contains(cell):
+            raise f.error("goal_latlon", f"{ll!r} lies off the grid (cell {list(cell)})")
+        return cell
+    return f.cell("goal", grid)
+
+
+def read_key(t: Table, key: str, exact_len: int | None = None, min_len: int = 1) -> bytes | None:
+    """A secret key named by ``<key>_file = PATH`` (hex, mode 0600 or stricter) or ``<key>_env = NAME``.
+
+    Keys never sit in the config itself, so the config can be shared.
+    """
+    file_key, env_key = f"{key}_file", f"{key}_env"
+    if t.has(file_key):
+        p = t.path(file_key)
+        mode = p.stat().st_mode & 0o777
+        if mode & 0o077:
+            raise t.error(file_key, f"key file {str(p)!r} has mode {oct(mode)}; it must not be readable by group or others (chmod 600)")
+        text, where = p.read_text(encoding="utf-8", errors="replace").strip(), file_key
+    elif t.has(env_key):
+        name = t.str(env_key)
+        if name not in os.environ:
+            raise t.error(env_key, f"environment variable {name!r} is not set")
+        text, where = os.environ[name].strip(), env_key
+    else:
+        return None
+    try:
+        value = bytes.fromhex(text)
+    except ValueError:
+        raise t.error(where, "key must be hexadecimal") from None
+    if exact_len is not None and len(value) != exact_len:
+        raise t.error(where, f"key must be {exact_len} bytes ({2 * exact_len} hex digits), got {len(value)} bytes")
+    if len(value) < min_len:
+        raise t.error(where, f"key must be at least {min_len} bytes, got {len(value)}")
     return value
