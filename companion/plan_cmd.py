@@ -1,0 +1,159 @@
+"""``shoal plan``: plan one path on a map file and print it (JSON or a short summary).
+
+Exit codes (SPEC section 3): 0 a path was found, 1 no path, 2 bad input. Bad
+input is reported as one line on stderr that names the file, field or value
+(a malformed map, a start or goal that is blocked or off the grid, a cell that
+is not ``R,C``); never a traceback.
+
+Examples
+--------
+>>> parse_cell("3,4", "--start")
+(3, 4)
+>>> parse_cell("3;4", "--start")
+Traceback (most recent call last):
+...
+companion.plan_cmd.PlanInputError: --start '3;4': expected R,C (two integers, e.g. 3,4)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from companion.config import PlannerConfig
+from companion.grid import Cell, MapFormatError, load_map
+from companion.planner import PlanResult, plan_path
+
+EXIT_OK = 0
+EXIT_NO_PATH = 1
+EXIT_BAD_INPUT = 2
+
+PROG = "shoal plan"
+
+
+class PlanInputError(ValueError):
+    """A command-line value that cannot be used; the message names the option and the value."""
+
+
+def parse_cell(text: str, option: str) -> Cell:
+    """``"R,C"`` -> ``(R, C)``; anything else is a `PlanInputError` naming ``option``."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return int(parts[0]), int(parts[1])
+    except ValueError:
+        raise PlanInputError(f"{option} {text!r}: expected R,C (two integers, e.g. 3,4)") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = PlannerConfig()
+    p = argparse.ArgumentParser(prog=PROG, description="Plan one path on a map file with the adaptive ACO (or A*).")
+    p.add_argument("--map", required=True, help="MovingAI .map or .npy boolean array (True = blocked)")
+    p.add_argument("--start", required=True, help="start cell R,C (0-based, row 0 = north)")
+    p.add_argument("--goal", required=True, help="goal cell R,C")
+    p.add_argument("--algorithm", choices=("aco", "astar"), default=d.algorithm)
+    p.add_argument("--ants", type=int, default=d.ants, help="colony size m (default %(default)s)")
+    p.add_argument("--iterations", type=int, default=d.iterations, help="cycles Nmax (default %(default)s)")
+    p.add_argument("--alpha", type=float, default=d.alpha, help="pheromone weight (default %(default)s)")
+    p.add_argument("--beta", type=float, default=d.beta, help="heuristic weight (default %(default)s)")
+    p.add_argument("--rho", type=float, default=d.rho, help="initial evaporation rate rho_0 (default %(default)s)")
+    p.add_argument("--rho-min", type=float, default=d.rho_min, help="minimum evaporation rate (default %(default)s)")
+    p.add_argument("--heuristic", choices=("progress", "goal", "euclid", "paper"), default=d.heuristic)
+    p.add_argument("--connectivity", type=int, choices=(4, 8), default=d.connectivity)
+    p.add_argument("--basic", action="store_true", help="basic ACO (constant rho, no elitist deposit)")
+    p.add_argument("--compare", action="store_true",
+                   help="also run the other ACO variant (basic vs adaptive) with the same seed")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: drawn and reported)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the map, paths and convergence curve(s)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        grid, start, goal = _read_inputs(args)
+        result, other = _plan(args, grid, start, goal)
+    except (PlanInputError, MapFormatError) as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ValueError as exc:  # plan_path's parameter checks (start and goal were checked above)
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.json:
+        out = result.to_json()
+        if other is not None:
+            out["compare"] = other.to_json()
+        print(json.dumps(out))
+    else:
+        print(summary(args.map, grid, result, other))
+    if args.plot:
+        from companion import plot  # matplotlib only when a figure is asked for
+
+        try:
+            plot.plot_plan(grid, result, args.plot, compare=other, title=args.map)
+        except OSError as exc:
+            print(f"{PROG}: --plot {args.plot}: cannot write ({exc.strerror or exc})", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    return EXIT_OK if result.ok else EXIT_NO_PATH
+
+
+def _read_inputs(args) -> tuple[np.ndarray, Cell, Cell]:
+    start = parse_cell(args.start, "--start")
+    goal = parse_cell(args.goal, "--goal")
+    grid = load_map(args.map)
+    rows, cols = grid.shape
+    for option, (r, c) in (("--start", start), ("--goal", goal)):
+        if not (0 <= r < rows and 0 <= c < cols):
+            raise PlanInputError(f"{option} {r},{c} is off the {rows} x {cols} grid of {args.map}")
+        if grid[r, c]:
+            raise PlanInputError(f"{option} {r},{c} is a blocked cell of {args.map}")
+    if args.compare and args.algorithm != "aco":
+        raise PlanInputError("--compare compares adaptive with basic ACO; it needs --algorithm aco")
+    return grid, start, goal
+
+
+def _plan(args, grid, start, goal) -> tuple[PlanResult, PlanResult | None]:
+    """The asked-for run and, with ``--compare``, the other ACO variant on the same seed."""
+    seed = args.seed if args.seed is not None else int(np.random.default_rng().integers(2**31 - 1))
+    kw = dict(ants=args.ants, iterations=args.iterations, alpha=args.alpha, beta=args.beta,
+              rho=args.rho, rho_min=args.rho_min, connectivity=args.connectivity,
+              heuristic=args.heuristic, seed=seed, algorithm=args.algorithm)
+    result = plan_path(grid, start, goal, adaptive=not args.basic, **kw)
+    other = plan_path(grid, start, goal, adaptive=args.basic, **kw) if args.compare else None
+    return result, other
+
+
+def _describe(r: PlanResult) -> str:
+    p = r.params
+    if p["algorithm"] == "astar":
+        name = "A*"
+    else:
+        name = "adaptive ACO" if p["adaptive"] else "basic ACO"
+    if not r.ok:
+        return f"{name}: no path ({r.elapsed_s * 1e3:.1f} ms)"
+    text = (f"{name}: length {r.length:.3f} over {len(r.cells)} cells, "
+            f"smoothed {r.smoothed_length:.3f} with {len(r.waypoints)} waypoints, {r.elapsed_s * 1e3:.1f} ms")
+    if p["algorithm"] == "aco":
+        text += f", best at cycle {r.best_iteration + 1} of {p['iterations']}, seed {p['seed']}"
+    return text
+
+
+def summary(map_path: str, grid: np.ndarray, result: PlanResult, other: PlanResult | None = None) -> str:
+    """The human-readable output of ``shoal plan`` (without ``--json``)."""
+    p = result.params
+    lines = [f"{map_path}: {grid.shape[0]} x {grid.shape[1]}, start {tuple(p['start'])} -> goal {tuple(p['goal'])}",
+             _describe(result)]
+    if other is not None:
+        lines.append(_describe(other))
+    if result.ok:
+        lines.append("waypoints: " + " ".join(f"{r},{c}" for r, c in result.waypoints))
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
