@@ -1,0 +1,321 @@
+"""The Zenoh side of shoal: key space, payload schemas, session setup, and the per-process bus.
+
+Key space (SPEC section 6)::
+
+    shoal/<fleet>/fish/<id>/plan        latest plan (JSON, also served by a queryable)
+    shoal/<fleet>/fish/<id>/pose        position, ~2 Hz
+    shoal/<fleet>/fish/<id>/obstacles   newly seen cells
+    shoal/<fleet>/fish/<id>/status      state changes
+    shoal/<fleet>/fish/<id>/alive       liveliness token
+
+Every payload is UTF-8 JSON, encoding application/json, with a ``schema``
+field. The builders and validators below are the one definition of each
+schema: writers, readers and tests all use them. Readers ignore unknown fields.
+
+Zenoh callbacks run on Zenoh's threads and must not block or call the API
+(zenoh-python docs), so the bus only parses and enqueues there; the daemon
+drains `Bus.inbox` on its own thread.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import logging
+import math
+import queue
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+SCHEMA_PLAN = "shoal.plan/1"
+SCHEMA_POSE = "shoal.pose/1"
+SCHEMA_OBSTACLES = "shoal.obstacles/1"
+SCHEMA_STATUS = "shoal.status/1"
+TOPICS = {"plan": SCHEMA_PLAN, "pose": SCHEMA_POSE, "obstacles": SCHEMA_OBSTACLES, "status": SCHEMA_STATUS}
+PLAN_STATUSES = frozenset({"planned", "no_path", "holding", "reached"})
+JSON = "application/json"
+QUERY_TIMEOUT_S = 2.0
+
+
+class PayloadError(ValueError):
+    """A bus payload that is not valid JSON of its schema; the message names the field."""
+
+
+def key(fleet: str, fish: int | str, topic: str) -> str:
+    """The key of one fish's topic.
+
+    >>> key("demo", 3, "plan")
+    'shoal/demo/fish/3/plan'
+    """
+    return f"shoal/{fleet}/fish/{fish}/{topic}"
+
+
+def parse_key(k: str) -> tuple[str, int, str] | None:
+    """``(fleet, fish, topic)`` of a key in the shoal key space, or None.
+
+    >>> parse_key("shoal/demo/fish/3/plan")
+    ('demo', 3, 'plan')
+    """
+    parts = str(k).split("/")
+    if len(parts) != 5 or parts[0] != "shoal" or parts[2] != "fish" or not parts[3].isdigit():
+        return None
+    return parts[1], int(parts[3]), parts[4]
+
+
+# --------------------------------------------------------------------------
+# Schemas
+# --------------------------------------------------------------------------
+
+
+def _need(d: dict, name: str, kinds, schema: str):
+    if name not in d:
+        raise PayloadError(f"{schema}: missing field {name!r}")
+    v = d[name]
+    if isinstance(v, bool) and bool not in (kinds if isinstance(kinds, tuple) else (kinds,)):
+        raise PayloadError(f"{schema}: field {name!r} has the wrong type ({v!r})")
+    if not isinstance(v, kinds):
+        raise PayloadError(f"{schema}: field {name!r} has the wrong type ({type(v).__name__})")
+    if isinstance(v, float) and not math.isfinite(v):
+        raise PayloadError(f"{schema}: field {name!r} is not finite ({v!r})")
+    return v
+
+
+def _cells(v, name: str, schema: str) -> list[tuple[int, int]]:
+    if not isinstance(v, list) or not all(
+        isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in c)
+        for c in v
+    ):
+        raise PayloadError(f"{schema}: field {name!r} must be a list of [row, col] integer pairs")
+    return [(c[0], c[1]) for c in v]
+
+
+def decode(payload: bytes, schema: str) -> dict:
+    """Parse JSON and check the common fields of a schema (``schema``, ``fleet``, ``fish``, ``stamp``)."""
+    try:
+        d = json.loads(bytes(payload).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PayloadError(f"{schema}: not UTF-8 JSON ({exc})") from None
+    if not isinstance(d, dict):
+        raise PayloadError(f"{schema}: payload is not a JSON object")
+    if d.get("schema") != schema:
+        raise PayloadError(f"expected schema {schema!r}, got {d.get('schema')!r}")
+    _need(d, "fleet", str, schema)
+    fish = _need(d, "fish", int, schema)
+    if not 1 <= fish <= 255:
+        raise PayloadError(f"{schema}: fish id {fish} is not in 1..255")
+    _need(d, "stamp", (int, float), schema)
+    return d
+
+
+def validate_plan(d: dict) -> dict:
+    """Check every required field of a ``shoal.plan/1`` dict; return it."""
+    s = SCHEMA_PLAN
+    seq = _need(d, "seq", int, s)
+    if seq < 0:
+        raise PayloadError(f"{s}: seq must be >= 0, got {seq}")
+    if _need(d, "status", str, s) not in PLAN_STATUSES:
+        raise PayloadError(f"{s}: status must be one of {sorted(PLAN_STATUSES)}, got {d['status']!r}")
+    _cells([_need(d, "start", list, s)], "start", s)
+    _cells([_need(d, "goal", list, s)], "goal", s)
+    cells = _cells(_need(d, "cells", list, s), "cells", s)
+    times = _need(d, "times", list, s)
+    if len(times) != len(cells) or not all(
+        isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) for t in times
+    ):
+        raise PayloadError(f"{s}: times must be {len(cells)} finite numbers, one per cell")
+    if any(b < a for a, b in zip(times, times[1:])):
+        raise PayloadError(f"{s}: times must not decrease")
+    for i, w in enumerate(_need(d, "waypoints", list, s)):
+        if not isinstance(w, dict) or not all(k in w for k in ("lat", "lon", "depth", "row", "col")):
+            raise PayloadError(f"{s}: waypoints[{i}] needs lat, lon, depth, row, col")
+    _need(d, "length_m", (int, float), s)
+    _need(d, "planner", dict, s)
+    return d
+
+
+def encode(d: dict) -> bytes:
+    return json.dumps(d, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+# --------------------------------------------------------------------------
+# Authenticated plans (fleet key): HMAC-SHA256 over the payload without its tag
+# --------------------------------------------------------------------------
+
+
+def sign(d: dict, fleet_key: bytes) -> dict:
+    """Add ``tag``: hex HMAC-SHA256 of the canonical JSON of the payload without ``tag``."""
+    body = {k: v for k, v in d.items() if k != "tag"}
+    d["tag"] = hmac.new(fleet_key, _canonical(body), hashlib.sha256).hexdigest()
+    return d
+
+
+def verify(d: dict, fleet_key: bytes) -> bool:
+    tag = d.get("tag")
+    if not isinstance(tag, str):
+        return False
+    body = {k: v for k, v in d.items() if k != "tag"}
+    return hmac.compare_digest(tag, hmac.new(fleet_key, _canonical(body), hashlib.sha256).hexdigest())
+
+
+def _canonical(d: dict) -> bytes:
+    return json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+# --------------------------------------------------------------------------
+# Session
+# --------------------------------------------------------------------------
+
+
+def zenoh_config(mode: str = "peer", listen=(), connect=(), config_file: Path | None = None) -> zenoh.Config:
+    """One Config: the JSON5 file if given, then mode and endpoints; multicast scouting off.
+
+    Loopback and explicit endpoints by default, so nothing leaks onto a ship's LAN.
+    """
+    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+@dataclass
+class Message:
+    """A parsed bus message waiting in the inbox."""
+
+    topic: str  # plan, pose, obstacles, status, alive
+    fish: int
+    data: dict | None  # None for liveliness DELETE (the fish left)
+
+
+class Bus:
+    """One Zenoh session for a companion process (or a monitor): publish, subscribe, serve plans.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    fleet : str
+    fleet_key : bytes, optional
+        When set, published plans carry an HMAC tag and received plans without
+        a valid tag are rejected.
+    """
+
+    def __init__(self, session: zenoh.Session, fleet: str, fleet_key: bytes | None = None):
+        self.session = session
+        self.fleet = fleet
+        self.fleet_key = fleet_key
+        self.inbox: queue.Queue[Message] = queue.Queue()
+        self.rejected: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._latest: dict[int, bytes] = {}
+        self._tokens: dict[int, object] = {}
+        self._queryables: dict[int, object] = {}
+        self._publishers: dict[tuple[int, str], object] = {}
+        base = f"shoal/{fleet}/fish"
+        self._subs = [
+            session.declare_subscriber(f"{base}/*/*", self._on_sample),
+            session.liveliness().declare_subscriber(f"{base}/*/alive", self._on_alive, history=True),
+        ]
+
+    # ---- outgoing ----------------------------------------------------------
+
+    def announce(self, fish: int) -> None:
+        """Declare fish's liveliness token and its plan queryable."""
+        self._tokens[fish] = self.session.liveliness().declare_token(key(self.fleet, fish, "alive"))
+        k = key(self.fleet, fish, "plan")
+        self._queryables[fish] = self.session.declare_queryable(k, lambda q, k=k, f=fish: self._on_query(q, k, f))
+
+    def withdraw(self, fish: int) -> None:
+        for store in (self._tokens, self._queryables):
+            obj = store.pop(fish, None)
+            if obj is not None:
+                obj.undeclare()
+
+    def publish(self, topic: str, d: dict) -> None:
+        """Publish a payload dict (its ``fish`` names the key); plans are signed and kept for queries."""
+        fish = d["fish"]
+        if topic == "plan" and self.fleet_key:
+            sign(d, self.fleet_key)
+        payload = encode(d)
+        if topic == "plan":
+            with self._lock:
+                self._latest[fish] = payload
+        pub = self._publishers.get((fish, topic))
+        if pub is None:
+            pub = self.session.declare_publisher(key(self.fleet, fish, topic), encoding=JSON)
+            self._publishers[(fish, topic)] = pub
+        pub.put(payload)
+
+    def query_plans(self, timeout_s: float = QUERY_TIMEOUT_S) -> list[dict]:
+        """The latest plan of every fish that serves one (a late joiner's view of the fleet)."""
+        out = []
+        for reply in self.session.get(f"shoal/{self.fleet}/fish/*/plan", timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            msg = self._parse(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+            if msg is not None and msg.topic == "plan":
+                out.append(msg.data)
+        return out
+
+    # ---- incoming (Zenoh threads: parse and enqueue only) -------------------
+
+    def _on_query(self, query, k: str, fish: int) -> None:
+        with self._lock:
+            payload = self._latest.get(fish)
+        if payload is not None:
+            query.reply(k, payload, encoding=JSON)
+
+    def _on_sample(self, sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        msg = self._parse(str(sample.key_expr), sample.payload.to_bytes())
+        if msg is not None:
+            self.inbox.put(msg)
+
+    def _on_alive(self, sample) -> None:
+        parsed = parse_key(str(sample.key_expr))
+        if parsed is None:
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self.inbox.put(Message("alive", parsed[1], {"alive": alive}))
+
+    def _parse(self, k: str, payload: bytes) -> Message | None:
+        parsed = parse_key(k)
+        if parsed is None or parsed[2] not in TOPICS:
+            return None
+        fleet, fish, topic = parsed
+        try:
+            d = decode(payload, TOPICS[topic])
+            if d["fleet"] != self.fleet or fleet != self.fleet:
+                raise PayloadError(f"fleet {d['fleet']!r} is not {self.fleet!r}")
+            if d["fish"] != fish:
+                raise PayloadError(f"fish {d['fish']} published on the key of fish {fish}")
+            if topic == "plan":
+                validate_plan(d)
+                if self.fleet_key and not verify(d, self.fleet_key):
+                    raise PayloadError("plan has no valid HMAC tag for the fleet key")
+        except PayloadError as exc:
+            self._reject(topic, f"{k}: {exc}")
+            return None
+        return Message(topic, fish, d)
+
+    def _reject(self, topic: str, why: str) -> None:
+        with self._lock:
+            self.rejected[topic] = self.rejected.get(topic, 0) + 1
+        log.warning("bus: rejected %s", why)
+
+    def close(self) -> None:
+        for fish in list(self._tokens):
+            self.withdraw(fish)
+        for s in self._subs:
+            s.undeclare()
+        for p in self._publishers.values():
+            p.undeclare()
