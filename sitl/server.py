@@ -1,0 +1,291 @@
+"""The emulator process: one single-threaded loop serving every fish over TCP.
+
+Fish ``i`` listens on ``127.0.0.1:(base_port + 10*(i-1))`` (ArduPilot SITL's
+convention) and takes any number of clients. Each client's byte stream has its
+own pymavlink parser (robust parsing: garbage is skipped without harming the
+other clients) and its own encoder (its own sequence numbers). Telemetry and
+STATUSTEXT go to every client of the fish; COMMAND_ACK, PARAM_VALUE lists and
+the mission protocol go to the client that asked (a mission transaction has one
+partner; ArduPilot does the same per channel).
+
+Time: the physics advances in fixed sim steps (``physics_hz``); sim time is
+paced against the wall clock at ``--speedup`` (1 = real time). If the machine
+cannot keep up, sim time slows down rather than skipping steps.
+
+Link faults (``[link]``): each message, in either direction and to each client,
+is dropped with probability ``loss`` (seeded per fish); ``latency_ms`` delays
+both directions (wall clock); a fish inside a ``silent`` window (sim time) sends
+nothing and ignores what it receives.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import json
+import logging
+import random
+import selectors
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from companion.mavlink import AUTOPILOT_COMPONENT, fish_tcp_port, mavlink
+from sitl.commands import handle_message
+from sitl.missions import Reply
+from sitl.scenario import LinkConfig, Scenario
+from sitl.vehicle import Vehicle
+from sitl.world import TruthLog, World
+
+log = logging.getLogger(__name__)
+
+RECV_BYTES = 65536
+MAX_OUTBUF_BYTES = 4 * 1024 * 1024  # a client this far behind is disconnected
+MAX_CATCHUP_STEPS = 50  # physics steps per loop turn before sim time gives way to the wall clock
+
+
+class LinkFaults:
+    """Loss, latency and silence for one fish's links; randomness from a seeded RNG.
+
+    >>> f = LinkFaults(LinkConfig(loss=0.5, seed=1), fish_id=1)
+    >>> sum(f.drop() for _ in range(1000)) in range(450, 551)
+    True
+    """
+
+    def __init__(self, cfg: LinkConfig, fish_id: int):
+        self.cfg = cfg
+        self.fish_id = fish_id
+        self.delay_s = cfg.latency_ms / 1000.0
+        self.rng = random.Random(cfg.seed * 1000 + fish_id)
+
+    def drop(self) -> bool:
+        return self.cfg.loss > 0 and self.rng.random() < self.cfg.loss
+
+    def silent(self, t_s: float) -> bool:
+        return self.cfg.silent_at(self.fish_id, t_s)
+
+
+class _Sink:
+    """A file-like target for a pymavlink encoder: appends to a client's output buffer."""
+
+    def __init__(self, buf: bytearray):
+        self.buf = buf
+
+    def write(self, data: bytes) -> None:
+        self.buf.extend(data)
+
+
+@dataclass(eq=False)
+class Client:
+    """One TCP client of one fish: its parser, its encoder and its pending output."""
+
+    id: int
+    sock: socket.socket
+    fish_id: int
+    outbuf: bytearray = field(default_factory=bytearray)
+
+    def __post_init__(self):
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.encoder = mavlink.MAVLink(_Sink(self.outbuf), srcSystem=self.fish_id, srcComponent=AUTOPILOT_COMPONENT)
+
+    def parse(self, data: bytes) -> list:
+        """The valid messages in ``data``; bad bytes are skipped."""
+        msgs = self.parser.parse_buffer(data) or []
+        return [m for m in msgs if m.get_type() != "BAD_DATA"]
+
+
+class FishPort:
+    """One fish's listening socket, clients and fault-injecting message queues."""
+
+    def __init__(self, vehicle: Vehicle, port: int, faults: LinkFaults):
+        self.vehicle = vehicle
+        self.port = port
+        self.faults = faults
+        self.clients: dict[int, Client] = {}
+        self.inbound: collections.deque = collections.deque()  # (release_wall_s, client_id, msg)
+        self.outbound: collections.deque = collections.deque()  # (release_wall_s, Reply)
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind(("127.0.0.1", port))
+            self.listener.listen(8)
+        except OSError as exc:
+            self.listener.close()
+            raise OSError(exc.errno, f"fish {vehicle.id}: cannot listen on 127.0.0.1:{port}: {exc.strerror}") from None
+        self.listener.setblocking(False)
+
+    def receive(self, client: Client, data: bytes, sim_t: float, now: float) -> None:
+        """Queue what a client sent, minus what the faults drop."""
+        for msg in client.parse(data):
+            if self.faults.silent(sim_t) or self.faults.drop():
+                continue
+            self.inbound.append((now + self.faults.delay_s, client.id, msg))
+
+    def deliver(self, now: float) -> None:
+        """Hand the vehicle every inbound message whose latency has passed."""
+        while self.inbound and self.inbound[0][0] <= now:
+            _, client_id, msg = self.inbound.popleft()
+            handle_message(self.vehicle, client_id, msg, now)
+
+    def collect(self, sim_t: float, now: float) -> None:
+        """Move the vehicle's outbox into the delayed outbound queue (nothing while silent)."""
+        replies = self.vehicle.drain()
+        if self.faults.silent(sim_t):
+            return
+        self.outbound.extend((now + self.faults.delay_s, r) for r in replies)
+
+    def transmit(self, now: float) -> None:
+        """Encode every due outbound message for its client(s), each copy subject to loss."""
+        while self.outbound and self.outbound[0][0] <= now:
+            _, reply = self.outbound.popleft()
+            targets = self.clients.values() if reply.link is None else [self.clients.get(reply.link)]
+            for client in targets:
+                if client is not None and not self.faults.drop():
+                    client.encoder.send(reply.msg)
+
+
+class Server:
+    """The whole fleet: a `World`, one `FishPort` per fish, and the loop that paces them."""
+
+    def __init__(self, scenario: Scenario, speedup: float = 1.0, base_port: int = 5760,
+                 log_path: Path | None = None, summary_path: Path | None = None):
+        self.scenario = scenario
+        self.speedup = speedup
+        self.summary_path = summary_path
+        self.world = World(scenario, unix_start_s=time.time())
+        self.dt = 1.0 / scenario.sim.physics_hz
+        self.truth = TruthLog(log_path, scenario.sim.log_hz)
+        self.selector = selectors.DefaultSelector()
+        self.ports: list[FishPort] = []
+        self.stopping = False
+        self._ids = itertools.count(1)
+        self._base_port = base_port
+
+    def open(self) -> str:
+        """Bind every fish's port; return the readiness line ``shoal-sitl ready fish=1:5760,...``."""
+        try:
+            for fid, vehicle in self.world.vehicles.items():
+                faults = LinkFaults(self.scenario.link, fid)
+                port = FishPort(vehicle, fish_tcp_port(fid, self._base_port), faults)
+                self.ports.append(port)
+                self.selector.register(port.listener, selectors.EVENT_READ, (port, None))
+        except OSError:
+            self.summary_path = None  # nothing ran: no summary
+            self.close()
+            raise
+        return "shoal-sitl ready fish=" + ",".join(f"{p.vehicle.id}:{p.port}" for p in self.ports)
+
+    def run(self) -> None:
+        """Serve until `stopping` is set (by a signal handler); the summary is written on the way out."""
+        wall0 = time.monotonic()
+        try:
+            while not self.stopping:
+                wall0 = self._advance(wall0)
+                timeout = wall0 + (self.world.t_s + self.dt) / self.speedup - time.monotonic()
+                self._serve(max(0.0, timeout))
+        finally:
+            self.close()
+
+    def _advance(self, wall0: float) -> float:
+        """Run the physics steps that are due by the wall clock; return the (possibly re-anchored) start."""
+        now = time.monotonic()
+        target = (now - wall0) * self.speedup
+        steps = 0
+        while self.world.t_s + self.dt <= target + 1e-9:
+            self.world.step(self.dt)
+            self.truth.record(self.world)
+            steps += 1
+            if steps >= MAX_CATCHUP_STEPS:
+                return now - self.world.t_s / self.speedup
+        return wall0
+
+    def _serve(self, timeout: float) -> None:
+        """Wait for socket events up to ``timeout``, then move messages in and out."""
+        for key, mask in self.selector.select(timeout):
+            port, client = key.data
+            if client is None:
+                self._accept(port)
+            else:
+                if mask & selectors.EVENT_READ:
+                    self._read(port, client)
+                if mask & selectors.EVENT_WRITE:
+                    self._write(port, client)
+        now = time.monotonic()
+        for port in self.ports:
+            port.deliver(now)
+            port.vehicle.outbox.extend(port.vehicle.mission.poll(now))
+            port.collect(self.world.t_s, now)
+            port.transmit(now)
+            for client in list(port.clients.values()):
+                if client.outbuf:
+                    self._write(port, client)
+
+    def _accept(self, port: FishPort) -> None:
+        try:
+            sock, addr = port.listener.accept()
+        except BlockingIOError:
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        client = Client(next(self._ids), sock, port.vehicle.id)
+        port.clients[client.id] = client
+        self.selector.register(sock, selectors.EVENT_READ, (port, client))
+        log.info("fish %d: client %d connected from %s:%d", port.vehicle.id, client.id, *addr)
+
+    def _read(self, port: FishPort, client: Client) -> None:
+        try:
+            data = client.sock.recv(RECV_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            log.info("fish %d: client %d: %s", port.vehicle.id, client.id, exc)
+            data = b""
+        if not data:
+            self._drop_client(port, client, "disconnected")
+            return
+        port.receive(client, data, self.world.t_s, time.monotonic())
+
+    def _write(self, port: FishPort, client: Client) -> None:
+        if client.id not in port.clients:
+            return
+        try:
+            sent = client.sock.send(client.outbuf)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError as exc:
+            self._drop_client(port, client, str(exc))
+            return
+        del client.outbuf[:sent]
+        if len(client.outbuf) > MAX_OUTBUF_BYTES:
+            self._drop_client(port, client, "not reading (output buffer full)")
+            return
+        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if client.outbuf else 0)
+        self.selector.modify(client.sock, events, (port, client))
+
+    def _drop_client(self, port: FishPort, client: Client, why: str) -> None:
+        log.info("fish %d: client %d %s", port.vehicle.id, client.id, why)
+        port.clients.pop(client.id, None)
+        self.selector.unregister(client.sock)
+        client.sock.close()
+
+    def close(self) -> None:
+        """Close every socket, the log, and write the summary."""
+        for port in self.ports:
+            for client in list(port.clients.values()):
+                self._drop_client(port, client, "closed at exit")
+            self.selector.unregister(port.listener)
+            port.listener.close()
+        self.ports.clear()
+        self.truth.close()
+        if self.summary_path is not None:
+            self.summary_path.write_text(json.dumps(self.world.summary()) + "\n", encoding="utf-8")
+            self.summary_path = None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``shoal sitl`` (same as ``python -m sitl``)."""
+    from sitl.__main__ import main as cli_main
+
+    return cli_main(argv)
