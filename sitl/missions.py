@@ -188,6 +188,7 @@ class MissionServer:
     area : where waypoints may lie; items outside get INVALID_PARAM5_X / PARAM6_Y.
     request_int : ask for items with MISSION_REQUEST_INT instead of MISSION_REQUEST.
     max_items : the largest count accepted (MAV_MISSION_NO_SPACE above it).
+    upload_timeout_s : give an upload up after this long without a valid item.
 
     Examples
     --------
@@ -199,12 +200,13 @@ class MissionServer:
     """
 
     def __init__(self, sysid: int, compid: int, home: MissionItem, area: Area,
-                 request_int: bool = False, max_items: int = 700):
+                 request_int: bool = False, max_items: int = 700, upload_timeout_s: float = UPLOAD_TIMEOUT_S):
         self.sysid = sysid
         self.compid = compid
         self.area = area
         self.request_int = request_int
         self.max_items = max_items
+        self.upload_timeout_s = upload_timeout_s
         self.items: tuple[MissionItem, ...] = (replace(home, seq=0),)
         self.current_seq = 0  # reported as ``current`` on download; kept by the vehicle
         self._upload: _Upload | None = None
@@ -243,7 +245,7 @@ class MissionServer:
         up = self._upload
         if up is None:
             return []
-        if now_s - max(up.last_item_s, up.started_s) >= UPLOAD_TIMEOUT_S:
+        if now_s - max(up.last_item_s, up.started_s) >= self.upload_timeout_s:
             self._upload = None
             return [self._ack(up.link, up.sysid, up.compid, mavlink.MAV_MISSION_OPERATION_CANCELLED)]
         if now_s - up.last_request_s >= REQUEST_RETRY_S:
@@ -335,8 +337,6 @@ class MissionServer:
 
     def _on_request_item(self, link: int, msg, now_s: float) -> Outcome:
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
-        if self._upload is not None and self._upload.link == link:
-            return Outcome()  # our own partner is uploading; a request from it makes no sense
         if not 0 <= msg.seq < len(self.items):
             return Outcome([self._ack(link, src, comp, mavlink.MAV_MISSION_INVALID_SEQUENCE)])
         item = self.items[msg.seq]

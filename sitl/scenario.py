@@ -30,7 +30,8 @@ error names the file and the field (``paper30.toml: fish[1].start: ...``):
 ``[mission]``
     ``request_int`` (false: ask for items with the legacy MISSION_REQUEST like
     ArduSub; true: MISSION_REQUEST_INT), ``max_items`` (700),
-    ``acceptance_radius_m`` (0.25 * cell_m).
+    ``acceptance_radius_m`` (0.25 * cell_m), ``upload_timeout_s`` (8, wall
+    clock: an upload with no valid item for this long is cancelled).
 ``[sim]``
     ``ekf_origin_delay_s`` (sim seconds until the position is valid; real ArduSub
     SITL takes about 40 s; default 3), ``physics_hz`` (20), ``log_hz`` (10).
@@ -115,6 +116,7 @@ class MissionConfig:
     request_int: bool = False
     max_items: int = 700
     acceptance_radius_m: float = 0.25
+    upload_timeout_s: float = 8.0
 
 
 @dataclass(frozen=True)
@@ -312,11 +314,12 @@ def _parse_link(k: Table, fish_ids: set[int]) -> LinkConfig:
 
 
 def _parse_mission(m: Table, grid: GridSpec) -> MissionConfig:
-    _only(m, {"request_int", "max_items", "acceptance_radius_m"})
+    _only(m, {"request_int", "max_items", "acceptance_radius_m", "upload_timeout_s"})
     return MissionConfig(
         request_int=m.bool("request_int", False),
         max_items=m.int("max_items", MissionConfig.max_items, lo=2, hi=65_000),
         acceptance_radius_m=m.float("acceptance_radius_m", 0.25 * grid.cell_m, lo=0.01, hi=100.0),
+        upload_timeout_s=m.float("upload_timeout_s", MissionConfig.upload_timeout_s, lo=0.1, hi=600.0),
     )
 
 

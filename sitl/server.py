@@ -180,6 +180,7 @@ class Server:
     def run(self) -> None:
         """Serve until `stopping` is set (by a signal handler); the summary is written on the way out."""
         wall0 = time.monotonic()
+        self.truth.record(self.world)  # the state at t = 0
         try:
             while not self.stopping:
                 wall0 = self._advance(wall0)

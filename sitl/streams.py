@@ -45,8 +45,8 @@ class StreamRates:
     >>> s = StreamRates({0: 1.0, 33: 4.0})
     >>> s.due(0.0), s.due(0.25), s.due(1.0)
     ([0, 33], [33], [0, 33])
-    >>> s.set_interval(33, -1); s.due(2.0)
-    [0]
+    >>> s.set_interval(33, -1), s.due(2.0)
+    (True, [0])
     """
 
     def __init__(self, defaults_hz: dict[int, float]):

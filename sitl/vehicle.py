@@ -144,7 +144,8 @@ class Vehicle:
         area = Area.of_grid(self.grid, WAYPOINT_MARGIN_CELLS * self.grid.cell_m)
         no_home = MissionItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0.0)
         self.mission = MissionServer(self.id, AUTOPILOT_COMPONENT, no_home, area,
-                                     scenario.mission.request_int, scenario.mission.max_items)
+                                     scenario.mission.request_int, scenario.mission.max_items,
+                                     scenario.mission.upload_timeout_s)
         self.streams = StreamRates({**DEFAULT_RATES_HZ, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: self.sonar.rate_hz})
         self.params = self._param_table()
         self.outbox: list[Reply] = []
