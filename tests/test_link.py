@@ -1,0 +1,450 @@
+"""VehicleLink against a fake vehicle: a TCP server thread speaking a few MAVLink messages.
+
+`FakeVehicle` is a small ArduSub look-alike: HEARTBEAT, GLOBAL_POSITION_INT,
+ATTITUDE, SYSTEM_TIME (its clock runs at ``speedup``), HOME_POSITION and
+LOCAL_POSITION_NED only once its "EKF origin" is set, COMMAND_LONG answers
+(AUTO refused with MAV_RESULT_FAILED before the origin), and the mission
+protocol from `test_mission_protocol.SimVehicle`. Tests can silence it, drop
+its client, and make it send garbage, foreign systems' messages and sonar.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import selectors
+import socket
+import threading
+import time
+
+import pytest
+from procs import free_port
+from test_mission_protocol import SimVehicle
+
+from companion.mavlink import MODE_AUTO, MODE_MANUAL, mavlink
+from companion.mavlink.link import (
+    LINK_LOST_S,
+    STREAM_RATES_HZ,
+    CommandRejected,
+    CommandTimeout,
+    LinkError,
+    VehicleLink,
+)
+from companion.mavlink.mission import waypoint_items
+
+HOME = (33.8103, -118.3939)
+UNIX_START = 1_700_000_000.0
+
+
+def until(predicate, timeout_s=5.0, what="condition"):
+    """Poll ``predicate`` until true or raise after ``timeout_s`` (a deadline, not a sleep)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.01)
+    raise AssertionError(f"{what} not true within {timeout_s} s")
+
+
+class _Out:
+    """File-like sink for a pymavlink encoder: writes to the current client socket, if any."""
+
+    def __init__(self, vehicle):
+        self.vehicle = vehicle
+
+    def write(self, data: bytes) -> None:
+        sock = self.vehicle.client
+        if sock is not None and not self.vehicle.silent.is_set():
+            try:
+                sock.sendall(data)
+            except OSError:
+                pass
+
+
+class FakeVehicle:
+    """A one-client MAVLink TCP server on an ephemeral port, run by its own thread."""
+
+    TELEMETRY_HZ = 20.0
+
+    def __init__(self, sysid=1, *, origin_after_s: float | None = 0.0, speedup=1.0, drop_commands=None):
+        self.sysid = sysid
+        self.speedup = speedup
+        self.origin_after_s = origin_after_s
+        self.drop_commands = dict(drop_commands or {})  # command id -> how many to ignore
+        self.listener = socket.create_server(("127.0.0.1", free_port()))
+        self.port = self.listener.getsockname()[1]
+        self.client: socket.socket | None = None
+        self.silent = threading.Event()
+        self.enc = mavlink.MAVLink(_Out(self), srcSystem=sysid, srcComponent=1)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.mission = SimVehicle(sysid=sysid, rerequest_s=0.25)
+        self.received: list = []  # every message from the companion
+        self.intervals: dict[int, float] = {}
+        self.armed, self.custom_mode, self.mission_current = False, MODE_MANUAL, 0
+        self.accepts = 0
+        self._actions: queue.Queue = queue.Queue()
+        self._sel = selectors.DefaultSelector()
+        self._stop = threading.Event()
+        self._t0 = time.monotonic()
+        self._next_telemetry = 0.0
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    # -- test controls (run on the server thread) ---------------------------
+
+    @property
+    def connection(self) -> str:
+        return f"tcp:127.0.0.1:{self.port}"
+
+    def do(self, fn) -> None:
+        self._actions.put(fn)
+
+    def drop_client(self) -> None:
+        self.do(self._drop)
+
+    def send_garbage(self, data: bytes = b"\xfd\x09garbage-not-mavlink\xfe\x00\x01" * 3) -> None:
+        self.do(lambda: _Out(self).write(data))
+
+    def send_foreign_heartbeat(self, sysid=99) -> None:
+        enc = mavlink.MAVLink(_Out(self), srcSystem=sysid, srcComponent=1)
+        self.do(lambda: enc.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 99, 4))
+
+    def send_obstacle(self, distances) -> None:
+        cm = list(distances) + [65535] * (72 - len(distances))
+        self.do(lambda: self.enc.obstacle_distance_send(123, 0, cm, 0, 20, 1000, 5.0, -10.0, mavlink.MAV_FRAME_BODY_FRD))
+
+    def received_of(self, kind: str) -> list:
+        return [m for m in list(self.received) if m.get_type() == kind]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        if self.client is not None:
+            self.client.close()
+        self.listener.close()
+
+    # -- the server thread ------------------------------------------------------
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self._t0
+
+    def origin_ready(self) -> bool:
+        return self.origin_after_s is not None and self.elapsed() >= self.origin_after_s
+
+    def _run(self) -> None:
+        self._sel.register(self.listener, selectors.EVENT_READ)
+        while not self._stop.is_set():
+            for key, _ in self._sel.select(0.01):
+                if key.fileobj is self.listener:
+                    self._accept()
+                else:
+                    self._read(key.fileobj)
+            while not self._actions.empty():
+                self._actions.get()()
+            self._periodic()
+        self._sel.close()
+
+    def _accept(self) -> None:
+        sock, _ = self.listener.accept()
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._drop()
+        self.client = sock
+        self._sel.register(sock, selectors.EVENT_READ)
+
+    def _drop(self) -> None:
+        if self.client is not None:
+            self._sel.unregister(self.client)
+            self.client.close()
+            self.client = None
+
+    def _read(self, sock) -> None:
+        try:
+            data = sock.recv(65536)
+        except OSError:
+            data = b""
+        if not data:
+            self._drop()
+            return
+        if self.silent.is_set():
+            return
+        for msg in self.parser.parse_buffer(data) or []:
+            if msg.get_type() != "BAD_DATA":
+                self.received.append(msg)
+                self._handle(msg)
+
+    def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "COMMAND_LONG":
+            self._command(msg)
+        elif kind == "MISSION_SET_CURRENT":
+            self.mission_current = msg.seq
+            self.enc.mission_current_send(msg.seq)
+        else:
+            for reply in self.mission.on_message(msg, time.monotonic()):
+                self.enc.send(reply)
+
+    def _command(self, msg) -> None:
+        if self.drop_commands.get(msg.command, 0) > 0:
+            self.drop_commands[msg.command] -= 1
+            return
+        result = self._command_result(msg)
+        self.enc.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _command_result(self, msg) -> int:
+        c, ok, failed = msg.command, mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
+        if c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.intervals[int(msg.param1)] = msg.param2
+            return ok
+        if c == mavlink.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            if not self.origin_ready():
+                return failed
+            self.enc.home_position_send(round(HOME[0] * 1e7), round(HOME[1] * 1e7), 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            return ok
+        if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.armed = msg.param1 == 1
+            return ok
+        if c == mavlink.MAV_CMD_DO_SET_MODE:
+            if int(msg.param2) == MODE_AUTO and not self.origin_ready():
+                return failed
+            self.custom_mode = int(msg.param2)
+            return ok
+        if c == mavlink.MAV_CMD_MISSION_START:
+            return ok if self.armed and self.custom_mode == MODE_AUTO else failed
+        return mavlink.MAV_RESULT_UNSUPPORTED
+
+    def _periodic(self) -> None:
+        now = time.monotonic()
+        for reply in self.mission.poll(now):
+            self.enc.send(reply)
+        if now < self._next_telemetry or self.client is None:
+            return
+        self._next_telemetry = now + 1.0 / self.TELEMETRY_HZ
+        t = self.elapsed()
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        self.enc.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.custom_mode, 4)
+        north = 0.5 * t  # swims north at 0.5 m/s, 2 m deep
+        lat = HOME[0] + math.degrees(north / 6_378_137.0)
+        self.enc.global_position_int_send(int(t * 1000), round(lat * 1e7), round(HOME[1] * 1e7), -2000, -2000, 50, 0, 0, 9000)
+        self.enc.attitude_send(int(t * 1000), 0, 0, math.radians(10.0), 0, 0, 0)
+        self.enc.system_time_send(int((UNIX_START + self.speedup * t) * 1e6), int(t * 1000))
+        if self.origin_ready():
+            self.enc.local_position_ned_send(int(t * 1000), north, 0.0, 2.0, 0.5, 0, 0)
+
+
+@pytest.fixture
+def vehicle():
+    v = FakeVehicle()
+    yield v
+    v.close()
+
+
+@pytest.fixture
+def link(vehicle):
+    with VehicleLink(vehicle.connection, sysid=vehicle.sysid) as lk:
+        yield lk
+
+
+# --------------------------------------------------------------------------
+# Connecting, state
+# --------------------------------------------------------------------------
+
+
+def test_heartbeat_both_ways_and_rates_requested(vehicle, link):
+    hb = link.wait_heartbeat(5.0)
+    assert (hb.armed, hb.custom_mode, hb.mav_type) == (False, MODE_MANUAL, mavlink.MAV_TYPE_SUBMARINE)
+    ours = until(lambda: vehicle.received_of("HEARTBEAT"), what="companion HEARTBEAT")[0]
+    assert (ours.type, ours.autopilot, ours.get_srcSystem(), ours.get_srcComponent()) == (
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 255, 191,
+    )  # fmt: skip
+    expected = {msg_id: 1e6 / hz for msg_id, hz in STREAM_RATES_HZ.items()}
+    until(lambda: vehicle.intervals == expected, what="SET_MESSAGE_INTERVAL for every stream")
+    assert link.events.get(timeout=1.0).kind == "connected"
+
+
+def test_position_valid_only_after_home():
+    vehicle_ready_after = 1.0
+    fake = FakeVehicle(origin_after_s=vehicle_ready_after)
+    try:
+        with VehicleLink(fake.connection, sysid=1) as lk:
+            lk.wait_heartbeat(5.0)
+            until(lambda: lk.state.position is not None, what="a position")
+            assert (lk.position_valid, lk.state.home) == (False, None)
+            state = lk.wait_position(10.0)
+            assert fake.elapsed() >= vehicle_ready_after
+            assert (state.home.lat, state.home.lon) == HOME
+            assert state.position.depth_m == 2.0 and state.position.heading_deg == 90.0
+            assert round(state.heading_deg, 3) == 10.0  # ATTITUDE yaw wins over hdg
+            until(lambda: lk.state.local is not None, what="LOCAL_POSITION_NED")
+            assert lk.state.local.down_m == 2.0
+    finally:
+        fake.close()
+
+
+def test_wait_position_says_what_is_missing():
+    fake = FakeVehicle(origin_after_s=None)
+    try:
+        with VehicleLink(fake.connection, sysid=1, name="fish 7") as lk:
+            with pytest.raises(LinkError, match=r"fish 7: position not valid within 0.5 s \(no HOME_POSITION\)"):
+                lk.wait_position(0.5)
+    finally:
+        fake.close()
+
+
+def test_unknown_systems_and_garbage_are_counted_and_ignored(vehicle, link):
+    link.wait_heartbeat(5.0)
+    vehicle.send_foreign_heartbeat(sysid=99)
+    vehicle.send_garbage()
+    until(lambda: link.counters.foreign_system >= 1 and link.counters.bad_data >= 1, what="counted")
+    assert link.state.custom_mode == MODE_MANUAL  # not the foreign heartbeat's 99
+    stats = link.stats()
+    assert stats["foreign_system"] == 1 and stats["bad_data"] >= 1
+
+
+def test_fleet_clock_follows_a_fast_vehicle_clock():
+    fake = FakeVehicle(speedup=10.0)
+    try:
+        with VehicleLink(fake.connection, sysid=1) as lk:
+            until(lambda: lk.clock.rate != 1.0, timeout_s=5.0, what="a clock rate")
+            vehicle_now = UNIX_START + 10.0 * fake.elapsed()
+            assert abs(lk.clock.rate - 10.0) < 0.5
+            assert abs(lk.fleet_time() - vehicle_now) < 1.0  # 0.1 s of wall-clock jitter, times 10
+    finally:
+        fake.close()
+
+
+def test_obstacle_readings_come_with_the_pose(vehicle, link):
+    link.wait_position(5.0)
+    vehicle.send_obstacle([150, 1001, 300])
+    reading = link.obstacles.get(timeout=2.0)
+    assert reading.distances_cm[:4] == (150, 1001, 300, 65535) and len(reading.distances_cm) == 72
+    assert (reading.increment_deg, reading.angle_offset_deg, reading.max_distance_cm) == (5.0, -10.0, 1000)
+    assert reading.position is not None and reading.heading_deg is not None
+    assert reading.fleet_time_s is not None and reading.fleet_time_s > UNIX_START
+
+
+# --------------------------------------------------------------------------
+# Losing the link, reconnecting
+# --------------------------------------------------------------------------
+
+
+def test_link_lost_and_back_events_and_rates_asked_again(vehicle, link):
+    link.wait_heartbeat(5.0)
+    assert link.events.get(timeout=1.0).kind == "connected"
+    until(lambda: len(vehicle.received_of("COMMAND_LONG")) >= len(STREAM_RATES_HZ), what="rate requests")
+    vehicle.silent.set()
+    silent_at = time.monotonic()
+    lost = link.events.get(timeout=LINK_LOST_S + 2.0)
+    assert lost.kind == "lost" and link.lost
+    assert lost.time_s - silent_at >= LINK_LOST_S - 0.1
+    before = len(vehicle.received_of("COMMAND_LONG"))
+    vehicle.silent.clear()
+    assert link.events.get(timeout=2.0).kind == "back" and not link.lost
+    until(lambda: len(vehicle.received_of("COMMAND_LONG")) >= before + len(STREAM_RATES_HZ), what="rates again")
+
+
+def test_reconnects_after_the_vehicle_drops_the_connection(vehicle, link):
+    link.wait_heartbeat(5.0)
+    vehicle.drop_client()
+    until(lambda: link.counters.reconnects == 1, timeout_s=10.0, what="a reconnection")
+    heard = link.state.last_heard
+    until(lambda: link.state.last_heard > heard, what="messages after the reconnection")
+    assert link.upload_mission(waypoint_items([(33.81, -118.39)], HOME, 2.0), timeout_s=5.0).ok
+
+
+def test_open_error_names_the_fish_and_connection():
+    port = free_port()
+    with pytest.raises(LinkError, match=rf"fish 3: cannot open tcp:127.0.0.1:{port}"):
+        VehicleLink(f"tcp:127.0.0.1:{port}", sysid=3, connect_retries=0)
+
+
+def test_signing_key_must_be_32_bytes(vehicle):
+    with pytest.raises(ValueError, match="signing key must be 32 bytes, not 5"):
+        VehicleLink(vehicle.connection, sysid=1, signing_key=b"short")
+
+
+# --------------------------------------------------------------------------
+# Missions
+# --------------------------------------------------------------------------
+
+
+def test_upload_then_download_20_waypoints(vehicle, link):
+    link.wait_heartbeat(5.0)
+    items = waypoint_items([(HOME[0] - 1e-5 * i, HOME[1] + 1e-5 * i) for i in range(1, 21)], HOME, 2.0)
+    result = link.check_upload(link.upload_mission(items, timeout_s=10.0))
+    assert (result.ok, result.error, result.retries, result.verified) == (True, None, 0, False)
+    assert result.elapsed_s < 2.0
+    held = link.download_mission(timeout_s=10.0)
+    assert len(held) == 21 and held[0] == vehicle.mission.home
+    assert all(a.matches(b) for a, b in zip(items[1:], held[1:]))
+    assert [i.frame for i in held[1:]] == [mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT] * 20
+
+
+def test_upload_to_a_silent_vehicle_times_out(vehicle, link):
+    link.wait_heartbeat(5.0)
+    vehicle.silent.set()
+    result = link.upload_mission(waypoint_items([(33.81, -118.39)], HOME, 2.0), timeout_s=0.6)
+    assert (result.ok, result.error) == (False, "timeout")
+    assert 0.6 <= result.elapsed_s < 1.0
+    with pytest.raises(Exception, match=r"fish 1: mission upload failed: timeout after 0\.6"):
+        link.check_upload(result)
+
+
+def test_operations_on_a_closed_link_raise(vehicle):
+    lk = VehicleLink(vehicle.connection, sysid=1)
+    lk.close()
+    with pytest.raises(LinkError, match="fish 1: link is closed"):
+        lk.upload_mission([], timeout_s=1.0)
+
+
+# --------------------------------------------------------------------------
+# Commands
+# --------------------------------------------------------------------------
+
+
+def test_arm_auto_until_accepted_and_start():
+    fake = FakeVehicle(origin_after_s=1.2)
+    try:
+        with VehicleLink(fake.connection, sysid=1) as lk:
+            lk.wait_heartbeat(5.0)
+            lk.arm()
+            attempts = lk.set_mode_until_accepted(MODE_AUTO, timeout_s=10.0)
+            assert attempts >= 2 and fake.custom_mode == MODE_AUTO and fake.elapsed() >= 1.2
+            lk.start_mission()
+            until(lambda: lk.state.armed and lk.state.custom_mode == MODE_AUTO, what="armed in AUTO")
+    finally:
+        fake.close()
+
+
+def test_command_rejected_names_fish_and_result(vehicle, link):
+    link.wait_heartbeat(5.0)
+    with pytest.raises(CommandRejected, match="fish 1: mission start rejected with MAV_RESULT_FAILED") as err:
+        link.start_mission()  # not armed
+    assert err.value.result == mavlink.MAV_RESULT_FAILED
+
+
+def test_command_resent_with_rising_confirmation_until_acked():
+    fake = FakeVehicle(drop_commands={mavlink.MAV_CMD_COMPONENT_ARM_DISARM: 2})
+    try:
+        with VehicleLink(fake.connection, sysid=1) as lk:
+            lk.wait_heartbeat(5.0)
+            assert lk.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1], timeout_s=0.3) == 0
+            arms = [m for m in fake.received_of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+            assert [m.confirmation for m in arms] == [0, 1, 2]
+    finally:
+        fake.close()
+
+
+def test_command_timeout_when_nobody_answers(vehicle, link):
+    link.wait_heartbeat(5.0)
+    vehicle.silent.set()
+    with pytest.raises(CommandTimeout, match="fish 1: no COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM after 2 attempts"):
+        link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1], retries=1, timeout_s=0.2)
+
+
+def test_set_current_falls_back_to_mission_set_current(vehicle, link):
+    link.wait_heartbeat(5.0)
+    link.set_current(3)
+    assert link.state.mission_current == 3
+    assert vehicle.received_of("MISSION_SET_CURRENT")[0].seq == 3
