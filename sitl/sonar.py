@@ -23,9 +23,12 @@ charted or not, moving obstacles and the cells of the other fish);
 ``UINT16_MAX`` (unused). Readings closer than ``min_distance`` are reported as
 ``min_distance``. Outside the grid is open water: nothing to see there.
 
-The traversal is Amanatides & Woo's "A fast voxel traversal algorithm" (1987):
-it visits exactly the cells the ray passes, in order, so the first blocked one
-gives the exact entry distance.
+The traversal is `companion.grid.ray_cells` (Amanatides & Woo's voxel
+traversal, shared with the companion's sonar mapping): it visits exactly the
+cells the ray passes, in order, so the first blocked one gives the exact entry
+distance. Where the ray passes exactly through a grid corner (a 45-degree beam
+from a cell centre does), a blocked cell touching that corner counts as a hit:
+a diagonal wall stops the beam as it stops a fish.
 """
 
 from __future__ import annotations
@@ -35,12 +38,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.grid import GridSpec
+from companion.grid import GridSpec, ray_cells
 from companion.mavlink import mavlink
 from sitl.scenario import MAX_SECTORS, SonarConfig
 
 UINT16_MAX = 65535
-_TIE_EPS = 1e-12  # two boundary crossings closer than this are one corner crossing
 
 
 def cast_ray(blocked: np.ndarray, row: float, col: float, bearing_rad: float, max_cells: float) -> float | None:
@@ -70,47 +72,20 @@ def cast_ray(blocked: np.ndarray, row: float, col: float, bearing_rad: float, ma
     >>> round(cast_ray(g, 2.5, 1.5, math.atan2(1, 1), 10.0), 6)  # north-east: grazes the corner of (1, 3)
     2.12132
     """
-    rows, cols = blocked.shape
-    r, c = math.floor(row), math.floor(col)
-    if 0 <= r < rows and 0 <= c < cols and blocked[r, c]:
-        return 0.0
-    dr, dc = -math.cos(bearing_rad), math.sin(bearing_rad)
-    step_r, t_r, dt_r = _axis(row, dr)
-    step_c, t_c, dt_c = _axis(col, dc)
-    while True:
-        t = min(t_r, t_c)
-        if t > max_cells:
-            return None
-        if abs(t_r - t_c) <= _TIE_EPS:  # through a corner: the two side cells and the diagonal
-            hit = _blocked(blocked, r + step_r, c) or _blocked(blocked, r, c + step_c)
-            r, c = r + step_r, c + step_c
-            t_r, t_c = t_r + dt_r, t_c + dt_c
-        elif t_r < t_c:
-            r, t_r, hit = r + step_r, t_r + dt_r, False
-        else:
-            c, t_c, hit = c + step_c, t_c + dt_c, False
-        if hit or _blocked(blocked, r, c):
+    previous = None
+    for (r, c), t in ray_cells(row, col, bearing_rad, max_cells):
+        if _blocked(blocked, r, c):
             return t
-        if _left_grid(r, c, step_r, step_c, rows, cols):
-            return None
-
-
-def _axis(x: float, d: float) -> tuple[int, float, float]:
-    """Step direction, distance to the first cell boundary, and distance between boundaries, on one axis."""
-    if abs(d) < 1e-15:
-        return 0, math.inf, math.inf
-    if d > 0:
-        return 1, (math.floor(x) + 1 - x) / d, 1 / d
-    return -1, (x - math.floor(x)) / -d, 1 / -d
+        if previous is not None and r != previous[0] and c != previous[1]:  # through a corner
+            if _blocked(blocked, previous[0], c) or _blocked(blocked, r, previous[1]):
+                return t
+        previous = (r, c)
+    return None
 
 
 def _blocked(blocked: np.ndarray, r: int, c: int) -> bool:
+    """Whether a cell is blocked; off the grid is open water."""
     return 0 <= r < blocked.shape[0] and 0 <= c < blocked.shape[1] and bool(blocked[r, c])
-
-
-def _left_grid(r: int, c: int, step_r: int, step_c: int, rows: int, cols: int) -> bool:
-    """Whether the ray is off the grid and moving away from it (it can never come back)."""
-    return (r < 0 and step_r <= 0) or (r >= rows and step_r >= 0) or (c < 0 and step_c <= 0) or (c >= cols and step_c >= 0)
 
 
 @dataclass(frozen=True)
