@@ -10,17 +10,20 @@ its client, and make it send garbage, foreign systems' messages and sonar.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import queue
 import selectors
 import socket
 import threading
 import time
+from pathlib import Path
 
 import pytest
-from procs import free_port
+from procs import Proc, free_port, free_port_base, python_module
 from test_mission_protocol import SimVehicle
 
+from companion.grid import GridSpec
 from companion.mavlink import MODE_AUTO, MODE_MANUAL, mavlink
 from companion.mavlink.link import (
     LINK_LOST_S,
@@ -448,3 +451,70 @@ def test_set_current_falls_back_to_mission_set_current(vehicle, link):
     link.set_current(3)
     assert link.state.mission_current == 3
     assert vehicle.received_of("MISSION_SET_CURRENT")[0].seq == 3
+
+
+# --------------------------------------------------------------------------
+# Against the real emulator (python -m sitl)
+# --------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parent.parent
+OPEN10 = ROOT / "config" / "scenarios" / "open10.toml"
+LOSS30 = ROOT / "tests" / "data" / "link_loss30.toml"
+OPEN10_GRID = GridSpec(rows=10, cols=10, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
+
+
+@contextlib.contextmanager
+def emulator(scenario: Path, speedup: float = 1.0):
+    """Run ``python -m sitl`` on a free port; yield the connection string of fish 1."""
+    base = free_port_base(1)
+    args = python_module("sitl", "--scenario", str(scenario), "--base-port", str(base), "--speedup", str(speedup))
+    with Proc(args, name="sitl") as proc:
+        proc.wait_for("shoal-sitl ready", timeout_s=60.0)
+        yield f"tcp:127.0.0.1:{base}"
+
+
+def twenty_waypoints(home) -> list:
+    """A home placeholder and 20 cell centres of the open 10 x 10 water."""
+    cells = [(1 + i % 8, 1 + 3 * (i // 8)) for i in range(20)]
+    return waypoint_items([OPEN10_GRID.cell_latlon(c) for c in cells], (home.lat, home.lon), depth_m=2.0)
+
+
+@pytest.fixture(scope="module")
+def sitl_open10():
+    with emulator(OPEN10) as conn:
+        yield conn
+
+
+@pytest.mark.slow
+def test_sitl_connect_position_upload_download_and_start(sitl_open10):
+    with VehicleLink(sitl_open10, sysid=1) as lk:
+        hb = lk.wait_heartbeat(10.0)
+        assert (hb.mav_type, hb.armed) == (mavlink.MAV_TYPE_SUBMARINE, False)
+        state = lk.wait_position(30.0)
+        assert OPEN10_GRID.latlon_to_cell(state.position.lat, state.position.lon) == (1, 1)
+        assert state.position.depth_m == pytest.approx(2.0, abs=0.5)
+        items = twenty_waypoints(state.home)
+        result = lk.check_upload(lk.upload_mission(items, timeout_s=10.0))
+        assert (result.ok, result.retries) == (True, 0)
+        held = lk.download_mission(timeout_s=10.0)
+        assert len(held) == 21 and (held[0].lat, held[0].lon) == (state.home.lat, state.home.lon)
+        assert all(a.matches(b) for a, b in zip(items[1:], held[1:]))
+        lk.arm()
+        lk.set_mode_until_accepted(MODE_AUTO, timeout_s=20.0)
+        lk.start_mission()
+        until(lambda: lk.state.armed and lk.state.custom_mode == MODE_AUTO, what="armed in AUTO")
+        until(lambda: (lk.state.mission_current or 0) >= 2, timeout_s=20.0, what="the fish swimming the mission")
+        assert lk.fleet_time() == pytest.approx(time.time(), abs=5.0)
+        assert lk.counters.bad_data == 0 and lk.counters.foreign_system == 0
+
+
+@pytest.mark.slow
+def test_sitl_upload_of_20_waypoints_under_30_percent_loss():
+    with emulator(LOSS30) as conn, VehicleLink(conn, sysid=1) as lk:
+        state = lk.wait_position(60.0)
+        items = twenty_waypoints(state.home)
+        result = lk.upload_mission(items, timeout_s=60.0)
+        assert (result.ok, result.error) == (True, None)
+        assert result.retries > 0  # the loss was real
+        held = lk.download_mission(timeout_s=60.0)
+        assert all(a.matches(b) for a, b in zip(items[1:], held[1:])) and len(held) == 21

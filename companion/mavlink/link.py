@@ -79,8 +79,11 @@ RATE_ATTEMPTS = 5
 """... at most this many times per (re)connection."""
 COMMAND_TIMEOUT_S = 1.0
 """Wait for a COMMAND_ACK before resending the COMMAND_LONG."""
-COMMAND_RETRIES = 3
-"""COMMAND_LONG resends (with rising ``confirmation``) before giving up."""
+COMMAND_RETRIES = 5
+"""COMMAND_LONG resends (with rising ``confirmation``) before giving up; the mission protocol's 5.
+
+Six attempts still fail 0.51**6 ~ 2 % of the time on a link losing 30 % each
+way; callers that must get through such a link pass more."""
 MODE_RETRY_S = 1.0
 """Pause between attempts of `VehicleLink.set_mode_until_accepted`."""
 TRANSFER_POLL_S = 0.02
