@@ -487,7 +487,6 @@ register(Benchmark("planner", "adaptive vs basic ACO vs A* on seeded random maps
 def machine_info() -> dict[str, str]:
     import numba
 
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
     return {
         "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "cpu count": str(os.cpu_count()),
@@ -496,8 +495,13 @@ def machine_info() -> dict[str, str]:
         "python": platform.python_version(),
         "numpy": np.__version__,
         "numba": numba.__version__,
-        "load average at start (1/5/15 min)": " / ".join(f"{v:.2f}" for v in load),
+        "load average at start (1/5/15 min)": " / ".join(f"{v:.2f}" for v in _load_average()),
     }
+
+
+def _load_average() -> tuple[float, float, float]:
+    """The 1/5/15-minute load average (other work on a shared machine skews the times)."""
+    return os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
 
 
 def targets_table(measured: list[Target]) -> Table:
@@ -559,6 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     progress.close()
     tables = [targets_table([t for o in outputs for t in o.targets])] + [t for o in outputs for t in o.tables]
     command = "shoal bench " + " ".join(argv) if argv else "shoal bench"
+    info["load average at end"] = " / ".join(f"{v:.2f}" for v in _load_average())
     text = render_markdown(command.strip(), info, opts, tables, time.monotonic() - t0)
     out = Path(args.out)
     try:

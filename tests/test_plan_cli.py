@@ -141,3 +141,53 @@ def test_unwritable_plot_is_exit_2(wall_map, tmp_path, capsys):
                           "--plot", str(tmp_path / "no" / "such" / "dir.png")])
     err = capsys.readouterr().err
     assert code == 2 and "--plot" in err and "cannot write" in err
+
+
+# --------------------------------------------------------------------------
+# shoal bench: the pieces of its report (the full run is measured, not tested)
+# --------------------------------------------------------------------------
+
+
+def test_bench_stats_of_hand_runs():
+    from companion.bench import Run, Stats
+
+    runs = [Run(True, 10.0, 1.0, 2.0, 1), Run(True, 12.0, 1.2, 4.0, 3), Run(False, math.inf, math.inf, 6.0, 0)]
+    s = Stats.of(runs)
+    assert s.maps == 3 and s.success == pytest.approx(2 / 3)
+    assert s.mean_ratio == pytest.approx(1.1) and s.mean_length == pytest.approx(11.0)
+    assert s.median_ms == 4.0 and s.p95_ms == pytest.approx(5.8) and s.median_cycles == 2.0
+
+
+def test_bench_targets_table_marks_unmeasured_rows():
+    from companion.bench import SPEC_TARGETS, Target, targets_table
+
+    what, target = SPEC_TARGETS[0]
+    t = targets_table([Target(what, target, "19.0 ms", False)])
+    assert len(t.rows) == len(SPEC_TARGETS)
+    assert t.rows[0] == [what, target, "19.0 ms", "MISS"]
+    assert t.rows[-1][2].startswith("not measured") and t.rows[-1][3] == "—"
+
+
+def test_bench_cases_are_seeded_and_solvable():
+    from companion.bench import Setting, solvable_cases
+
+    a, drawn = solvable_cases(Setting(12, 0.3), trials=4, seed=1)
+    b, _ = solvable_cases(Setting(12, 0.3), trials=4, seed=1)
+    assert len(a) == 4 and drawn >= 4
+    for x, y in zip(a, b):
+        assert np.array_equal(x.grid, y.grid) and x.optimal == y.optimal
+        assert x.start == (0, 0) and x.goal == (11, 11) and math.isfinite(x.optimal)
+
+
+def test_bench_progress_bar_redraws_in_place():
+    import io
+
+    from companion.bench import Progress
+
+    stream = io.StringIO()
+    p = Progress(4, stream)
+    p.step("a")
+    p.step("b", 3)
+    p.close()
+    text = stream.getvalue()
+    assert text.count("\r") == 2 and "1/4" in text and "[" + "#" * 30 + "] 4/4" in text and text.endswith("\n")
