@@ -63,6 +63,7 @@ def _on_command_int(v: Vehicle, link: int, msg) -> None:
 def _command(v: Vehicle, link: int, msg, params: tuple) -> None:
     run = _COMMANDS.get(msg.command)
     if run is None:
+        log.debug("fish %d: unsupported command %d", v.id, msg.command)
         _ack(v, link, msg, msg.command, M.MAV_RESULT_UNSUPPORTED)
         return
     result, then_send = run(v, params)

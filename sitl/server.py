@@ -33,7 +33,6 @@ from pathlib import Path
 
 from companion.mavlink import AUTOPILOT_COMPONENT, fish_tcp_port, mavlink
 from sitl.commands import handle_message
-from sitl.missions import Reply
 from sitl.scenario import LinkConfig, Scenario
 from sitl.vehicle import Vehicle
 from sitl.world import TruthLog, World

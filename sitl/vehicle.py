@@ -157,11 +157,11 @@ class Vehicle:
 
     @property
     def time_boot_ms(self) -> int:
-        return int(self.t_s * 1000)
+        return round(self.t_s * 1000)
 
     @property
     def unix_usec(self) -> int:
-        return int((self.unix_start_s + self.t_s) * 1e6)
+        return round((self.unix_start_s + self.t_s) * 1e6)
 
     @property
     def cell(self) -> tuple[int, int]:
@@ -192,9 +192,9 @@ class Vehicle:
     # Physics
     # ------------------------------------------------------------------
 
-    def step(self, dt: float) -> None:
-        """Advance the fish by ``dt`` sim seconds."""
-        self.t_s += dt
+    def step(self, dt: float, t_s: float) -> None:
+        """Advance the fish by ``dt`` sim seconds, to sim time ``t_s``."""
+        self.t_s = t_s
         if not self.ekf_ready and self.t_s >= self.sim.ekf_origin_delay_s:
             self._set_ekf_origin()
         before = (self.pose.north_m, self.pose.east_m)
@@ -231,7 +231,7 @@ class Vehicle:
     def _current_item(self) -> MissionItem | None:
         """The navigation item being flown; DO_ items before it are applied on the way."""
         items = self.mission.items
-        while 0 < self.mission.current_seq < len(items):
+        while self.run == MissionRun.ACTIVE and 0 < self.mission.current_seq < len(items):
             item = items[self.mission.current_seq]
             if item.is_nav:
                 return item
@@ -271,6 +271,7 @@ class Vehicle:
             return self.start_mission(None)
         self.mode = custom_mode
         self.run = MissionRun.IDLE if self.run == MissionRun.ACTIVE else self.run
+        log.info("fish %d: mode %d", self.id, custom_mode)
         return M.MAV_RESULT_ACCEPTED
 
     def start_mission(self, first_seq: int | None) -> int:
@@ -282,6 +283,7 @@ class Vehicle:
             seq = 1
         self.mode = MODE_AUTO
         self._run_from(seq)
+        log.info("fish %d: AUTO from item %d", self.id, seq)
         return M.MAV_RESULT_ACCEPTED
 
     def _run_from(self, seq: int) -> None:
@@ -296,6 +298,7 @@ class Vehicle:
             self.event("mission_ended", reason="disarmed", seq=self.mission.current_seq)
         if armed != self.armed:
             self.statustext("Arming motors" if armed else "Disarming motors")
+            log.info("fish %d: %s", self.id, "armed" if armed else "disarmed")
         self.armed = armed
         return M.MAV_RESULT_ACCEPTED
 

@@ -70,6 +70,7 @@ class World:
         self.grid = scenario.grid
         self.blocked = scenario.blocked
         self.t_s = 0.0
+        self.steps = 0
         self.vehicles = {f.id: Vehicle(f, scenario, unix_start_s) for f in scenario.fish}
         self.tracks = [MovingObstacleTrack(m, self.grid.cell_m) for m in scenario.moving]
         self.contacts: dict[int, set[tuple]] = {fid: set() for fid in self.vehicles}
@@ -79,9 +80,10 @@ class World:
 
     def step(self, dt: float) -> None:
         """Advance everything by ``dt`` sim seconds and queue the telemetry that is due."""
-        self.t_s += dt
+        self.steps += 1
+        self.t_s = self.steps * dt  # not a running sum: sim time stays on the step grid
         for v in self.vehicles.values():
-            v.step(dt)
+            v.step(dt, self.t_s)
         moving = self.moving_cells()
         for v in self.vehicles.values():
             self._check_contacts(v, moving)

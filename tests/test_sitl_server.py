@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import textwrap
 import time
 from pathlib import Path
@@ -413,3 +415,57 @@ def test_a_bad_scenario_is_one_line_naming_the_file_and_field_and_exit_code_2(tm
         proc.stop()
     lines = [ln for ln in proc.lines if ln.strip()]
     assert len(lines) == 1 and "bad.toml: fish[0].start" in lines[0] and "off the 10 x 10 grid" in lines[0]
+
+
+# --------------------------------------------------------------------------
+# Fleet, link faults, signals
+# --------------------------------------------------------------------------
+
+
+def test_paper30_serves_three_fish_each_on_its_port_with_its_sysid(emulator, ground):
+    emu = emulator(ROOT / "config/scenarios/paper30.toml", fish=3)
+    assert emu.proc.wait_for("shoal-sitl ready") == (
+        f"shoal-sitl ready fish=1:{emu.port(1)},2:{emu.port(2)},3:{emu.port(3)}")
+    for fid in (1, 2, 3):
+        hb = ground(emu.port(fid), sysid=fid).recv("HEARTBEAT")
+        assert (hb.get_srcSystem(), hb.type) == (fid, mavlink.MAV_TYPE_SUBMARINE)
+
+
+def test_a_silent_fish_sends_nothing_and_ignores_commands_in_its_window(emulator, ground, tmp_path):
+    emu = emulator(scenario_file(tmp_path, """
+        [[fish]]
+        id = 1
+        start = [1, 1]
+        [link]
+        silent = [[1, 2.0, 5.0]]
+    """))
+    g = ground(emu.port())
+    times = []
+    while not times or times[-1] < 6000:
+        times.append(g.recv("GLOBAL_POSITION_INT").time_boot_ms)
+    assert not [t for t in times if 2000 <= t < 5000]
+    assert max(b - a for a, b in zip(times, times[1:])) == 3250  # 1750 ms, then 5000 ms
+
+
+def test_latency_delays_each_direction(emulator, ground, tmp_path):
+    emu = emulator(scenario_file(tmp_path, """
+        [[fish]]
+        id = 1
+        start = [1, 1]
+        [link]
+        latency_ms = 150
+    """))
+    g = ground(emu.port())
+    g.recv("HEARTBEAT")
+    t0 = time.monotonic()
+    g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert time.monotonic() - t0 >= 0.3  # 150 ms there, 150 ms back
+
+
+def test_sigint_stops_cleanly_and_writes_the_summary(emulator, tmp_path):
+    summary = tmp_path / "summary.json"
+    emu = emulator(extra=("--summary", str(summary)))
+    os.killpg(emu.proc.popen.pid, signal.SIGINT)
+    assert emu.proc.popen.wait(10) == 0
+    data = json.loads(summary.read_text())
+    assert set(data) == {"sim_time_s", "collisions", "fish"} and data["fish"]["1"]["final_cell"] == [1, 1]

@@ -262,3 +262,27 @@ def test_other_modes_hold_position(tmp_path, mode):
     command(v, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
     run(world, 3.0)
     assert v.cell == (1, 1) and v.distance_m == 0.0
+
+
+def test_do_change_speed_items_apply_on_the_way_and_a_trailing_one_completes_once(tmp_path):
+    world = make_world(tmp_path, ONE_FISH)
+    v = world.vehicles[1]
+    run(world, 1.0)
+    lat, lon = v.grid.cell_latlon((1, 3))
+    items = [
+        (M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0.0, 0, 0),
+        (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 0.4, 0, 0),
+        (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0.0, round(lat * 1e7), round(lon * 1e7)),
+        (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 0.6, 0, 0),
+    ]
+    handle_message(v, LINK, stamp(M.MAVLink_mission_count_message(1, 1, len(items), 0)), 0.0)
+    for seq, (frame, cmd, speed, x, y) in enumerate(items):
+        msg = M.MAVLink_mission_item_int_message(1, 1, seq, frame, cmd, 0, 1, 1, speed, -1, 0, x, y, -2.0, 0)
+        handle_message(v, LINK, stamp(msg), 0.0)
+    command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    command(v, M.MAV_CMD_MISSION_START)
+    run(world, 0.5)
+    assert v.cruise_mps == 0.4 and v.pose.speed_mps <= 0.4
+    run(world, 10.0)
+    assert v.run is MissionRun.COMPLETE and v.cruise_mps == 0.6
+    assert [e["event"] for e in world.events] == ["item_reached", "mission_complete"]
