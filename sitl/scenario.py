@@ -19,9 +19,11 @@ error names the file and the field (``paper30.toml: fish[1].start: ...``):
     centres travelled at ``speed_mps``; it occupies the cell its centre is in.
 ``[[fish]]``
     ``id`` (the MAVLink sysid), ``start = [r, c]``, ``speed_mps`` (0.8, like
-    ArduSub), ``turn_rate_dps`` (90), ``heading_deg`` (0 = north), and a
+    ArduSub), ``turn_rate_dps`` (90), ``heading_deg`` (0 = north), a
     ``sonar`` table: ``range_m`` (5), ``fov_deg`` (120), ``sectors`` (24, at most
-    72), ``rate_hz`` (5), ``min_m`` (0.1).
+    72), ``rate_hz`` (5), ``min_m`` (0.1); and optionally a MAVLink 2 signing key,
+    ``signing_key_file = PATH`` (hex, mode 0600) or ``signing_key_env = NAME``,
+    the same keys as the fleet config (SPEC 5).
 ``[link]``
     Faults on every fish's link: ``loss`` (probability that each message, in
     either direction, is dropped), ``latency_ms`` (one-way delay, wall clock,
@@ -42,7 +44,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import numpy as np
 
-from companion.config import ConfigError, Table, load_toml, parse_grid
+from companion.config import ConfigError, Table, load_toml, parse_grid, read_key
 from companion.grid import Cell, GridSpec, MapFormatError, load_map, random_grid
 
 MAX_SECTORS = 72  # OBSTACLE_DISTANCE.distances has 72 entries
@@ -81,6 +83,7 @@ class FishConfig:
     turn_rate_dps: float = 90.0
     heading_deg: float = 0.0
     sonar: SonarConfig = field(default_factory=SonarConfig)
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -251,7 +254,7 @@ def _parse_fleet(t: Table, grid: GridSpec) -> tuple[FishConfig, ...]:
 
 
 def _parse_fish(f: Table, grid: GridSpec) -> FishConfig:
-    _only(f, {"id", "start", "speed_mps", "turn_rate_dps", "heading_deg", "sonar"})
+    _only(f, {"id", "start", "speed_mps", "turn_rate_dps", "heading_deg", "sonar", "signing_key_file", "signing_key_env"})
     d = FishConfig(id=1, start=(0, 0))
     return FishConfig(
         id=f.int("id", lo=1, hi=254),
@@ -260,6 +263,7 @@ def _parse_fish(f: Table, grid: GridSpec) -> FishConfig:
         turn_rate_dps=f.float("turn_rate_dps", d.turn_rate_dps, lo=1.0, hi=3600.0),
         heading_deg=f.float("heading_deg", d.heading_deg, lo=-360.0, hi=360.0) % 360.0,
         sonar=_parse_sonar(f.table("sonar")),
+        signing_key=read_key(f, "signing_key", exact_len=32),
     )
 
 

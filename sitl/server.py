@@ -12,6 +12,11 @@ Time: the physics advances in fixed sim steps (``physics_hz``); sim time is
 paced against the wall clock at ``--speedup`` (1 = real time). If the machine
 cannot keep up, sim time slows down rather than skipping steps.
 
+Signing (SPEC 5): a fish with a key signs everything it sends, and refuses
+unsigned (or wrongly signed) commands, mode changes, parameter writes and
+mission uploads; other unsigned messages (heartbeats, requests for telemetry,
+downloads) are still read.
+
 Link faults (``[link]``): each message, in either direction and to each client,
 is dropped with probability ``loss`` (seeded per fish); ``latency_ms`` delays
 both directions (wall clock); a fish inside a ``silent`` window (sim time) sends
@@ -42,6 +47,13 @@ log = logging.getLogger(__name__)
 RECV_BYTES = 65536
 MAX_OUTBUF_BYTES = 4 * 1024 * 1024  # a client this far behind is disconnected
 MAX_CATCHUP_STEPS = 50  # physics steps per loop turn before sim time gives way to the wall clock
+SIGNING_EPOCH_S = 1420070400  # MAVLink 2 signing timestamps count 10 us from 2015-01-01
+UNSIGNED_REFUSED = frozenset({
+    mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_SET_MODE,
+    mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM,
+    mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT, mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
+    mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT, mavlink.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST,
+})
 
 
 class LinkFaults:
@@ -82,12 +94,23 @@ class Client:
     id: int
     sock: socket.socket
     fish_id: int
+    signing_key: bytes | None = None
     outbuf: bytearray = field(default_factory=bytearray)
 
     def __post_init__(self):
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.encoder = mavlink.MAVLink(_Sink(self.outbuf), srcSystem=self.fish_id, srcComponent=AUTOPILOT_COMPONENT)
+        if self.signing_key is not None:
+            self._setup_signing(self.signing_key)
+
+    def _setup_signing(self, key: bytes) -> None:
+        self.parser.signing.secret_key = key
+        self.parser.signing.allow_unsigned_callback = lambda mav, msg_id: msg_id not in UNSIGNED_REFUSED
+        self.encoder.signing.secret_key = key
+        self.encoder.signing.sign_outgoing = True
+        self.encoder.signing.link_id = self.id % 256
+        self.encoder.signing.timestamp = int((time.time() - SIGNING_EPOCH_S) * 100_000)
 
     def parse(self, data: bytes) -> list:
         """The valid messages in ``data``; bad bytes are skipped."""
@@ -229,7 +252,7 @@ class Server:
             return
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        client = Client(next(self._ids), sock, port.vehicle.id)
+        client = Client(next(self._ids), sock, port.vehicle.id, port.vehicle.cfg.signing_key)
         port.clients[client.id] = client
         self.selector.register(sock, selectors.EVENT_READ, (port, client))
         log.info("fish %d: client %d connected from %s:%d", port.vehicle.id, client.id, *addr)

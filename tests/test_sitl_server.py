@@ -46,10 +46,10 @@ depth_m = 2.0
 class Emulator:
     """`python -m sitl` on free ports; `stop()` ends it with SIGTERM and returns the exit code."""
 
-    def __init__(self, scenario: Path, fish: int = 1, speedup: float = SPEEDUP, extra: tuple = ()):
+    def __init__(self, scenario: Path, fish: int = 1, speedup: float = SPEEDUP, extra: tuple = (), env=None):
         self.base = free_port_base(fish)
         args = ["--scenario", str(scenario), "--speedup", str(speedup), "--base-port", str(self.base), *extra]
-        self.proc = Proc(python_module("sitl", *args), name="sitl")
+        self.proc = Proc(python_module("sitl", *args), name="sitl", env=env)
         self.proc.wait_for("shoal-sitl ready", timeout_s=30)
 
     def port(self, fish_id: int = 1) -> int:
@@ -469,3 +469,23 @@ def test_sigint_stops_cleanly_and_writes_the_summary(emulator, tmp_path):
     assert emu.proc.popen.wait(10) == 0
     data = json.loads(summary.read_text())
     assert set(data) == {"sim_time_s", "collisions", "fish"} and data["fish"]["1"]["final_cell"] == [1, 1]
+
+
+def test_a_signing_fish_signs_its_telemetry_and_refuses_unsigned_commands(emulator, ground, tmp_path):
+    key = bytes(range(32))
+    emu = emulator(scenario_file(tmp_path, """
+        [[fish]]
+        id = 1
+        start = [1, 1]
+        signing_key_env = "SHOAL_TEST_SIGNING_KEY"
+    """), env={"SHOAL_TEST_SIGNING_KEY": key.hex()})
+    signed, unsigned = ground(emu.port()), ground(emu.port())
+    signed.conn.setup_signing(key, sign_outgoing=True)
+    assert signed.recv("HEARTBEAT")._signed
+    unsigned.recv("HEARTBEAT")
+    unsigned.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert signed.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == 0
+    for _ in range(3):  # 3 s of sim time after the unsigned ARM: it never took effect
+        hb = unsigned.recv(["HEARTBEAT", "COMMAND_ACK"])
+        assert hb.get_type() == "HEARTBEAT" and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert signed.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
