@@ -24,7 +24,7 @@ from procs import Proc, free_port, free_port_base, python_module
 from test_mission_protocol import SimVehicle
 
 from companion.grid import GridSpec
-from companion.mavlink import MODE_AUTO, MODE_MANUAL, mavlink
+from companion.mavlink import MODE_AUTO, MODE_MANUAL, mavlink, mavutil
 from companion.mavlink.link import (
     LINK_LOST_S,
     STREAM_RATES_HZ,
@@ -50,6 +50,14 @@ def until(predicate, timeout_s=5.0, what="condition"):
     raise AssertionError(f"{what} not true within {timeout_s} s")
 
 
+def _setup_signing(mav, key: bytes) -> None:
+    """MAVLink 2 signing on a bare pymavlink encoder/parser, as ``mavfile.setup_signing`` does it."""
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.link_id = 0
+    mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)  # 10 us units since 2015-01-01
+
+
 class _Out:
     """File-like sink for a pymavlink encoder: writes to the current client socket, if any."""
 
@@ -70,7 +78,9 @@ class FakeVehicle:
 
     TELEMETRY_HZ = 20.0
 
-    def __init__(self, sysid=1, *, origin_after_s: float | None = 0.0, speedup=1.0, drop_commands=None):
+    def __init__(
+        self, sysid=1, *, origin_after_s: float | None = 0.0, speedup=1.0, drop_commands=None, signing_key=None
+    ):
         self.sysid = sysid
         self.speedup = speedup
         self.origin_after_s = origin_after_s
@@ -82,6 +92,9 @@ class FakeVehicle:
         self.enc = mavlink.MAVLink(_Out(self), srcSystem=sysid, srcComponent=1)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
+        if signing_key is not None:  # sign what it sends, refuse what is unsigned or signed otherwise
+            for mav in (self.enc, self.parser):
+                _setup_signing(mav, signing_key)
         self.mission = SimVehicle(sysid=sysid, rerequest_s=0.25)
         self.received: list = []  # every message from the companion
         self.intervals: dict[int, float] = {}
@@ -518,3 +531,40 @@ def test_sitl_upload_of_20_waypoints_under_30_percent_loss():
         assert result.retries > 0  # the loss was real
         held = lk.download_mission(timeout_s=60.0)
         assert all(a.matches(b) for a, b in zip(items[1:], held[1:])) and len(held) == 21
+
+
+# --------------------------------------------------------------------------
+# Signing, other transports
+# --------------------------------------------------------------------------
+
+
+def test_signing_key_signs_outgoing_and_refuses_other_keys():
+    key = bytes(range(32))
+    fake = FakeVehicle(signing_key=key)
+    try:
+        with VehicleLink(fake.connection, sysid=1, signing_key=key) as lk:
+            lk.wait_heartbeat(5.0)
+            ours = until(lambda: fake.received_of("HEARTBEAT"), what="a signed companion HEARTBEAT")
+            assert ours[0].get_signed()
+        with VehicleLink(fake.connection, sysid=1, signing_key=bytes(32)) as wrong:
+            with pytest.raises(LinkError, match="no HEARTBEAT"):
+                wrong.wait_heartbeat(1.0)
+            assert wrong.counters.bad_data > 0
+    finally:
+        fake.close()
+
+
+def test_udpin_connection_string():
+    port = free_port()
+    with VehicleLink(f"udpin:127.0.0.1:{port}", sysid=4) as lk:
+        vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=4, source_component=1)
+        try:
+            def beat():
+                vehicle.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 19, 3)
+                return lk.state.heartbeat
+
+            assert until(beat, what="a HEARTBEAT over UDP").custom_mode == 19
+            reply = until(lambda: vehicle.recv_match(type="HEARTBEAT"), what="the companion's HEARTBEAT back")
+            assert reply.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+        finally:
+            vehicle.close()

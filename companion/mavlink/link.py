@@ -933,14 +933,13 @@ class VehicleLink:
         """
         if self._closing.is_set():
             raise LinkError(f"{self.name}: link is closed")
-        try:
-            with self._io_lock:
+        with self._io_lock:  # also keeps the counters exact: two threads send
+            try:
                 self._conn.mav.send(msg)
-        except OSError as exc:
-            self.counters.io_errors += 1
-            log.debug("%s: sending %s failed: %s", self.name, msg.get_type(), exc)
-            return
-        self.counters.sent += 1
+                self.counters.sent += 1
+            except OSError as exc:
+                self.counters.io_errors += 1
+                log.debug("%s: sending %s failed: %s", self.name, msg.get_type(), exc)
 
     def _send_quietly(self, msg) -> None:
         """`_send` for the reader thread, which stops on its own when the link closes."""
