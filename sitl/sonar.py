@@ -23,6 +23,12 @@ charted or not, moving obstacles and the cells of the other fish);
 ``UINT16_MAX`` (unused). Readings closer than ``min_distance`` are reported as
 ``min_distance``. Outside the grid is open water: nothing to see there.
 
+Distances are rounded *up* to whole centimetres, so the return point
+``fish + d * direction`` lies on the obstacle's face or less than 1 cm inside
+the obstacle cell, never in the free cell before it: a reader that marks the
+cell containing the return point (nudged by a hair along the beam for returns
+exactly on a face) marks the right cell.
+
 The traversal is `companion.grid.ray_cells` (Amanatides & Woo's voxel
 traversal, shared with the companion's sonar mapping): it visits exactly the
 cells the ray passes, in order, so the first blocked one gives the exact entry
@@ -43,6 +49,7 @@ from companion.mavlink import mavlink
 from sitl.scenario import MAX_SECTORS, SonarConfig
 
 UINT16_MAX = 65535
+CM_SLACK = 1e-6  # float noise allowed when rounding a distance up to whole centimetres
 
 
 def cast_ray(blocked: np.ndarray, row: float, col: float, bearing_rad: float, max_cells: float) -> float | None:
@@ -123,7 +130,7 @@ def scan(blocked: np.ndarray, grid: GridSpec, north_m: float, east_m: float, hea
     >>> blocked = np.zeros((3, 5), bool); blocked[1, 3] = True
     >>> d = scan(blocked, g, *g.cell_center_ne((1, 0)), 90.0, SonarConfig(range_m=5.0, fov_deg=120.0, sectors=24))
     >>> d[9:15], d[0], d[24]
-    ([501, 252, 250, 250, 252, 501], 501, 65535)
+    ([501, 253, 251, 251, 253, 501], 501, 65535)
     """
     geom = SectorGeometry.of(cfg)
     row, col = grid.ne_to_rc(north_m, east_m)
@@ -133,7 +140,7 @@ def scan(blocked: np.ndarray, grid: GridSpec, north_m: float, east_m: float, hea
     for i in range(geom.sectors):
         bearing = math.radians(heading_deg + geom.bearing_deg(i))
         t = cast_ray(blocked, row, col, bearing, cfg.range_m / grid.cell_m)
-        d_cm = max_cm + 1 if t is None else round(t * grid.cell_m * 100)
+        d_cm = max_cm + 1 if t is None else math.ceil(t * grid.cell_m * 100 - CM_SLACK)
         out[i] = max(min_cm, min(d_cm, max_cm + 1))
     return out
 

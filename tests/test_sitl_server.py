@@ -351,8 +351,9 @@ def test_a_retrying_uploader_completes_a_20_item_mission_under_30_percent_loss(e
 def test_sonar_sees_one_obstacle_at_its_bearing_and_range(emulator, ground, tmp_path):
     # Fish at the centre of (5, 1) facing east; obstacle (5, 4): its west face is 2.5 m ahead.
     # 24 sectors of 5 deg over 120 deg, sector i at -57.5 + 5 i deg. Sectors 10..13 (-7.5, -2.5,
-    # +2.5, +7.5 deg) stay in row 5 up to col 4: 2.5 / cos(7.5 deg) = 2.5216 -> 252 cm,
-    # 2.5 / cos(2.5 deg) = 2.5024 -> 250 cm; at 12.5 deg a ray leaves row 5 at 2.26 m: nothing.
+    # +2.5, +7.5 deg) stay in row 5 up to col 4: 2.5 / cos(7.5 deg) = 2.5216 -> 253 cm,
+    # 2.5 / cos(2.5 deg) = 2.5024 -> 251 cm (rounded up: the return point is inside the
+    # obstacle cell); at 12.5 deg a ray leaves row 5 at 2.26 m: nothing.
     emu = emulator(scenario_file(tmp_path, """
         [obstacles]
         cells = [[5, 4]]
@@ -365,7 +366,7 @@ def test_sonar_sees_one_obstacle_at_its_bearing_and_range(emulator, ground, tmp_
     g = ground(emu.port())
     od = g.recv("OBSTACLE_DISTANCE")
     expected = [501] * 24 + [65535] * 48
-    expected[10:14] = [252, 250, 250, 252]
+    expected[10:14] = [253, 251, 251, 253]
     assert list(od.distances) == expected
     assert (od.frame, od.sensor_type, od.min_distance, od.max_distance) == (
         mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_DISTANCE_SENSOR_ULTRASOUND, 10, 500)

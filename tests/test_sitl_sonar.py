@@ -96,3 +96,15 @@ def test_the_message_carries_the_convention_fields():
         mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_DISTANCE_SENSOR_ULTRASOUND, 5.0, -57.5, 5)
     assert (msg.min_distance, msg.max_distance, msg.time_usec) == (10, 500, 123)
     msg.pack(mavlink.MAVLink(None, 1, 1))  # it is a valid MAVLink message
+
+
+def test_distances_round_up_so_the_return_point_is_inside_the_obstacle_cell():
+    spec = GridSpec(rows=3, cols=5, cell_m=1.0, origin_lat=0.0, origin_lon=0.0)
+    cfg = SonarConfig(range_m=5.0, fov_deg=10.0, sectors=1, min_m=0.1)
+    north, east = spec.cell_center_ne((1, 0))
+    blocked = grid_with((1, 3), shape=(3, 5))
+    assert scan(blocked, spec, north, east, 90.0, cfg)[0] == 250  # exactly on the face: not 251
+    d = scan(blocked, spec, north, east, 95.0, cfg)[0]  # 2.5 / cos(5 deg) = 2.50954 m
+    assert d == 251
+    h = math.radians(95.0)
+    assert spec.ne_to_cell(north + d / 100 * math.cos(h), east + d / 100 * math.sin(h)) == (1, 3)
