@@ -269,12 +269,11 @@ class CompanionConfig:
     """Behaviour of the per-fish loop; times in seconds, distances in metres."""
 
     arm: bool = True
-    safety_margin_s: float = 2.0
-    replan_debounce_s: float = 0.3
+    safety_margin_s: float = 3.0
+    replan_debounce_s: float = 0.1
     off_path_margin_m: float = 1.5
-    obstacle_near_path_cells: int = 1
+    obstacle_near_path_cells: int = 0
     position_timeout_s: float = 120.0
-    link_lost_s: float = 3.0
     release_after_s: float = 30.0
     max_replans_per_min: int = 30
 
@@ -331,7 +330,6 @@ def _parse_companion(t: Table) -> CompanionConfig:
         off_path_margin_m=c.float("off_path_margin_m", d.off_path_margin_m, lo=0.1),
         obstacle_near_path_cells=c.int("obstacle_near_path_cells", d.obstacle_near_path_cells, lo=0, hi=10),
         position_timeout_s=c.float("position_timeout_s", d.position_timeout_s, lo=1.0),
-        link_lost_s=c.float("link_lost_s", d.link_lost_s, lo=0.5),
         release_after_s=c.float("release_after_s", d.release_after_s, lo=0.0),
         max_replans_per_min=c.int("max_replans_per_min", d.max_replans_per_min, lo=1),
     )

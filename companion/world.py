@@ -31,6 +31,7 @@ BLOCKED_AT = 1.5
 LOGODDS_MIN, LOGODDS_MAX = -2.0, 3.0
 UINT16_MAX = 65535
 MAX_SECTORS = 72
+EXPLAIN_RADIUS_CELLS = 0.3
 
 
 class BadScan(ValueError):
@@ -46,17 +47,23 @@ class Scan:
     max_range_m: float
 
     @classmethod
-    def from_obstacle_distance(cls, msg, heading_deg: float) -> Scan:
-        """Decode an OBSTACLE_DISTANCE message for a vehicle with the given heading.
+    def from_reading(cls, r) -> Scan:
+        """Decode a `companion.mavlink.link.ObstacleReading` (OBSTACLE_DISTANCE with the pose it came with)."""
+        return cls.decode(r.distances_cm, r.increment_deg, r.angle_offset_deg, r.min_distance_cm,
+                          r.max_distance_cm, r.heading_deg)
+
+    @classmethod
+    def decode(cls, distances, increment_deg: float, angle_offset_deg: float, min_cm: int, max_cm: int,
+               heading_deg: float) -> Scan:
+        """Decode the fields of an OBSTACLE_DISTANCE for a vehicle with the given heading.
 
         Raises
         ------
         BadScan
             When the angles or limits cannot be used; the message says which field.
         """
-        inc = float(getattr(msg, "increment_f", 0.0) or 0.0) or float(msg.increment)
-        offset = float(getattr(msg, "angle_offset", 0.0))
-        lo_cm, hi_cm = int(msg.min_distance), int(msg.max_distance)
+        inc, offset = float(increment_deg), float(angle_offset_deg)
+        lo_cm, hi_cm = int(min_cm), int(max_cm)
         if not math.isfinite(inc) or inc <= 0.0 or inc > 360.0:
             raise BadScan(f"OBSTACLE_DISTANCE increment {inc!r} deg is not in (0, 360]")
         if not math.isfinite(offset) or abs(offset) > 360.0:
@@ -66,7 +73,7 @@ class Scan:
         if hi_cm <= 0 or lo_cm >= hi_cm:
             raise BadScan(f"OBSTACLE_DISTANCE min/max_distance {lo_cm}/{hi_cm} cm make no range")
         bearings, ranges = [], []
-        for i, d in enumerate(list(msg.distances)[:MAX_SECTORS]):
+        for i, d in enumerate(list(distances)[:MAX_SECTORS]):
             if d == UINT16_MAX:
                 continue
             bearings.append(heading_deg + offset + i * inc)
@@ -100,18 +107,34 @@ class WorldView:
         self.chart = np.zeros(spec.shape, bool) if chart is None else np.asarray(chart, bool).copy()
         self.logodds = np.zeros(spec.shape)
         self._blocked = self.chart.copy()
+        self.seen_at: dict[Cell, float] = {}  # uncharted cell -> when it last became blocked
 
     @property
     def blocked(self) -> np.ndarray:
         """The grid to plan on (True = blocked). Do not modify."""
         return self._blocked
 
+    def planning_grid(self, now: float, recent_s: float) -> np.ndarray:
+        """The blocked grid with every uncharted cell that became blocked within ``recent_s`` grown by one cell.
+
+        A newly seen obstacle may be a moving one: keeping a cell's berth from it
+        until it has proven still gives the fish room when it steps aside. The
+        caller falls back to `blocked` when the margin seals the way.
+        """
+        grid = self._blocked.copy()
+        rows, cols = self.spec.shape
+        for (r, c), t in self.seen_at.items():
+            if now - t <= recent_s and self._blocked[r, c]:
+                grid[max(r - 1, 0):min(r + 2, rows), max(c - 1, 0):min(c + 2, cols)] = True
+        return grid
+
     def sonar_blocked(self) -> set[Cell]:
         """Cells blocked by evidence that the chart does not have."""
         rr, cc = np.nonzero(self._blocked & ~self.chart)
         return set(zip(rr.tolist(), cc.tolist()))
 
-    def integrate(self, scan: Scan, north_m: float, east_m: float, ignore: set[Cell] = frozenset()) -> Change:
+    def integrate(self, scan: Scan, north_m: float, east_m: float, ignore: set[Cell] = frozenset(),
+                  now: float = 0.0) -> Change:
         """Add one scan taken at (north, east); ``ignore`` holds cells to leave alone (other fish)."""
         row, col = self.spec.ne_to_rc(north_m, east_m)
         own = (math.floor(row), math.floor(col))
@@ -125,16 +148,39 @@ class WorldView:
                 if cell != own:
                     delta[cell] = min(delta.get(cell, 0.0), MISS)
             if hit_at is not None:
-                end = _cell_beyond(row, col, bearing, hit_at)
-                if end != own:
+                end = self._hit_cell(row, col, bearing, hit_at)
+                if end is not None and end != own:
                     delta[end] = HIT  # a hit outweighs a miss from another beam of the same ping
-        return self._apply(delta, ignore | {own})
+        return self._apply(delta, ignore | {own}, now)
 
-    def add_reported(self, cells, ignore: set[Cell] = frozenset()) -> Change:
+    def _hit_cell(self, row: float, col: float, bearing_deg: float, dist_cells: float) -> Cell | None:
+        """The cell a return came from; None when a charted cell explains it.
+
+        The beam stops on the boundary of the blocked cell (ranges are whole
+        centimetres, and the pose is up to one position message old), and a beam
+        through a corner stops at a side cell it only touches. So a charted cell
+        within `EXPLAIN_RADIUS_CELLS` of the hit point explains the echo (no new
+        evidence); otherwise the echo belongs to the cell the beam was entering.
+        """
+        b = math.radians(bearing_deg)
+        pr, pc = row - dist_cells * math.cos(b), col + dist_cells * math.sin(b)
+        rad = EXPLAIN_RADIUS_CELLS
+        for r in range(math.floor(pr - rad), math.floor(pr + rad) + 1):
+            for c in range(math.floor(pc - rad), math.floor(pc + rad) + 1):
+                if not (0 <= r < self.spec.rows and 0 <= c < self.spec.cols) or not self.chart[r, c]:
+                    continue
+                dr = max(r - pr, 0.0, pr - (r + 1))
+                dc = max(c - pc, 0.0, pc - (c + 1))
+                if math.hypot(dr, dc) <= rad:
+                    return None
+        d = dist_cells + 0.02
+        return math.floor(row - d * math.cos(b)), math.floor(col + d * math.sin(b))
+
+    def add_reported(self, cells, ignore: set[Cell] = frozenset(), now: float = 0.0) -> Change:
         """Merge obstacle cells another fish reported (each counts as a confirmed hit)."""
-        return self._apply({tuple(c): BLOCKED_AT for c in cells}, ignore)
+        return self._apply({tuple(c): BLOCKED_AT for c in cells}, ignore, now)
 
-    def _apply(self, delta: dict[Cell, float], ignore) -> Change:
+    def _apply(self, delta: dict[Cell, float], ignore, now: float) -> Change:
         change = Change()
         for cell, d in delta.items():
             r, c = cell
@@ -142,15 +188,12 @@ class WorldView:
                 continue
             before = self._blocked[r, c]
             self.logodds[r, c] = min(max(self.logodds[r, c] + d, LOGODDS_MIN), LOGODDS_MAX)
-            now = self.logodds[r, c] >= BLOCKED_AT
-            if now != before:
-                self._blocked[r, c] = now
-                (change.blocked if now else change.cleared).add(cell)
+            blocked = self.logodds[r, c] >= BLOCKED_AT
+            if blocked != before:
+                self._blocked[r, c] = blocked
+                (change.blocked if blocked else change.cleared).add(cell)
+                if blocked:
+                    self.seen_at[cell] = now
         return change
 
 
-def _cell_beyond(row: float, col: float, bearing_deg: float, dist_cells: float) -> Cell:
-    """The cell just past a return: the beam stops at the boundary of the blocked cell."""
-    b = math.radians(bearing_deg)
-    d = dist_cells + 1e-3
-    return math.floor(row - d * math.cos(b)), math.floor(col + d * math.sin(b))

@@ -94,9 +94,9 @@ MAX_DRAIN = 500
 """Messages handled per reader turn, so that periodic tasks are never starved."""
 
 STREAM_RATES_HZ = {
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 4.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,  # sonar returns are projected from the latest pose:
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 4.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 4.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,  # keep it within 0.1 s of the ping
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
 """Rates asked for with SET_MESSAGE_INTERVAL at connect (message id -> Hz)."""

@@ -1,0 +1,653 @@
+"""The companion daemon: one `FishAgent` per fish ties link, world view, planner and bus together.
+
+Data flow, per fish (one thread each)::
+
+    VehicleLink (MAVLink in) --pose, OBSTACLE_DISTANCE--> WorldView --grid--> plan_path
+        --> mission items --> VehicleLink.upload_mission (MAVLink out)
+        --> plan payload --> Bus (Zenoh out) --> other fish's FleetState
+
+A dispatcher thread drains the bus inbox into the shared `FleetState` and
+hands other fish's obstacle reports and conflicting plans to the agents.
+
+Agent states: CONNECTING -> WAITING_POSITION -> (plan) -> RUNNING <-> replan
+-> REACHED; HOLDING when there is no path (replans when the map changes);
+LOST while the vehicle is silent (resynchronises when it is back).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import signal
+import sys
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from companion import bus as busmod
+from companion.config import ConfigError, FishConfig, FleetConfig, load_fleet
+from companion.fleet import FleetState, first_conflict, reservations_for
+from companion.grid import Cell, load_map, path_length
+from companion.mavlink import MODE_AUTO, MODE_POSHOLD
+from companion.mavlink.link import CommandRejected, LinkError, VehicleLink
+from companion.mavlink.mission import MissionItem, waypoint_items
+from companion.planner import PlanResult, plan_path
+from companion.planner.smoothing import segment_cells
+from companion.world import BadScan, Change, Scan, WorldView
+
+log = logging.getLogger("shoal.companion")
+
+TICK_S = 0.05
+POSE_PERIOD_S = 0.5
+REACHED_RADIUS_CELLS = 0.5
+CLOSE_AHEAD_CELLS = 6
+RECENT_OBSTACLE_S = 10.0  # fleet-clock seconds a newly seen obstacle keeps a one-cell berth
+MODE_RETRY_S = 60.0
+
+CONNECTING = "connecting"
+WAITING_POSITION = "waiting_position"
+RUNNING = "running"
+HOLDING = "holding"
+REACHED = "reached"
+LOST = "lost"
+
+
+class FishLog(logging.LoggerAdapter):
+    def process(self, msg, kwargs):
+        return f"fish {self.extra['fish']}: {msg}", kwargs
+
+
+class FishAgent:
+    """Everything the companion knows and does for one fish."""
+
+    def __init__(self, cfg: FleetConfig, fish: FishConfig, chart: np.ndarray | None,
+                 fleet: FleetState, bus: busmod.Bus | None):
+        self.cfg, self.fish, self.fleet, self.bus = cfg, fish, fleet, bus
+        self.spec = cfg.grid
+        self.log = FishLog(log, {"fish": fish.id})
+        self.world = WorldView(self.spec, chart)
+        self.link: VehicleLink | None = None
+        self.goal: Cell = fish.goal
+        self.state = CONNECTING
+        self.seq = 0
+        self.plan: dict | None = None
+        self.track: list[Cell] = []  # cells the current mission sweeps (supercover of its segments)
+        self.events: queue.Queue = queue.Queue()  # (kind, payload) from the dispatcher
+        self.replan_due: float | None = None
+        self.replan_reason = ""
+        self.replans = 0
+        self.recent_replans: deque[float] = deque()
+        self.sec_per_cell = self.spec.cell_m / fish.speed_mps
+        self._last_pose = 0.0
+        self.sonar_rejected = 0
+        self.mission_last_seq = 0
+        self._before_lost = CONNECTING
+
+    # ---- the loop ----------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        try:
+            if self._connect(stop):
+                self._loop(stop)
+        except Exception:  # the agent of one fish must not take the others down
+            self.log.exception("agent failed")
+        finally:
+            if self.link is not None:
+                self.link.close()
+
+    def _connect(self, stop: threading.Event) -> bool:
+        """Open the link and wait for heartbeat, a valid position, home and the fleet clock."""
+        self.log.info("connecting to %s", self.fish.connection)
+        while self.link is None and not stop.is_set():
+            try:
+                self.link = VehicleLink(self.fish.connection, self.fish.id, signing_key=self.fish.signing_key)
+            except LinkError as exc:
+                self.log.warning("%s; retrying", exc)
+                stop.wait(2.0)
+        if not self._wait(stop, self.link.wait_heartbeat):
+            return False
+        self.log.info("connected: heartbeat from sysid %d", self.fish.id)
+        self._set_state(WAITING_POSITION, "waiting for a valid position and home")
+        if not self._wait(stop, self.link.wait_position):
+            return False
+        while self.link.fleet_time() is None:
+            if stop.wait(0.1):
+                return False
+        self.log.info("position valid at cell %s", list(self.cell()))
+        return True
+
+    def _wait(self, stop: threading.Event, wait) -> bool:
+        while not stop.is_set():
+            try:
+                wait(1.0)
+                return True
+            except LinkError:
+                continue
+        return False
+
+    def _loop(self, stop: threading.Event) -> None:
+        self.request_replan("start", now=0.0)
+        while not stop.is_set():
+            self.step(time.monotonic())
+            stop.wait(TICK_S)
+
+    def step(self, now: float) -> None:
+        """One tick: link health, sonar, fleet events, replanning, arrival, pose."""
+        if self._check_link():
+            return
+        self._ingest_sonar()
+        self._ingest_events()
+        if self.state == RUNNING:
+            self._check_progress()
+        if self.replan_due is not None and now >= self.replan_due:
+            self.replan_due = None
+            self.replan(self.replan_reason)
+        self._publish_pose(to_bus=now - self._last_pose >= POSE_PERIOD_S)
+        if now - self._last_pose >= POSE_PERIOD_S:
+            self._last_pose = now
+
+    # ---- world ---------------------------------------------------------------
+
+    def cell(self) -> Cell:
+        p = self.link.state.position
+        return self.spec.latlon_to_cell(p.lat, p.lon)
+
+    def _ignore_cells(self) -> set[Cell]:
+        """Cells around the other fish: their echoes are fish, not obstacles.
+
+        Two cells each way: a remote fish's pose is up to half a second old.
+        """
+        out = set()
+        for r, c in self.fleet.positions(exclude=self.fish.id):
+            out.update((r + dr, c + dc) for dr in range(-2, 3) for dc in range(-2, 3))
+        return out
+
+    def _ingest_sonar(self) -> None:
+        ignore = None
+        total = Change()
+        for reading in _drain(self.link.obstacles):
+            pos = reading.position
+            try:
+                if pos is None or reading.heading_deg is None:
+                    raise BadScan("no pose yet")
+                scan = Scan.from_reading(reading)
+            except BadScan as exc:
+                self.sonar_rejected += 1
+                self.log.debug("sonar message rejected: %s", exc)
+                continue
+            if ignore is None:
+                ignore = self._ignore_cells()
+            n, e = self.spec.latlon_to_ne(pos.lat, pos.lon)
+            dt = max(0.0, reading.time_s - pos.time_s) * self.link.clock.rate  # vehicle seconds since the fix
+            n, e = n + pos.vn_mps * dt, e + pos.ve_mps * dt
+            ch = self.world.integrate(scan, n, e, ignore, now=self.link.fleet_time())
+            total.blocked |= ch.blocked
+            total.cleared |= ch.cleared
+        if total:
+            self._on_map_change(total, source="sonar")
+            if self.bus is not None:
+                self.bus.publish("obstacles", self._obstacles_payload(total))
+
+    def _on_map_change(self, change: Change, source: str) -> None:
+        if change.blocked:
+            self.log.info("%s: obstacle cells added %s", source, sorted(map(list, change.blocked)))
+        if change.cleared:
+            self.log.info("%s: cells cleared %s", source, sorted(map(list, change.cleared)))
+        if self.state == HOLDING:
+            self.request_replan("map changed")
+            return
+        n = self.cfg.companion.obstacle_near_path_cells
+        near = {(r + dr, c + dc) for r, c in change.blocked for dr in range(-n, n + 1) for dc in range(-n, n + 1)}
+        ahead = self._remaining_track()
+        # close ahead, a cell next to the track counts too: a moving obstacle may step onto it
+        close = {(r + dr, c + dc) for r, c in change.blocked for dr in (-1, 0, 1) for dc in (-1, 0, 1)}
+        hit = near.intersection(ahead) | close.intersection(ahead[:CLOSE_AHEAD_CELLS])
+        if hit:
+            self.request_replan(f"obstacle at {sorted(map(list, hit))[0]} near the path")
+
+    def _ingest_events(self) -> None:
+        while True:
+            try:
+                kind, payload = self.events.get_nowait()
+            except queue.Empty:
+                return
+            if kind == "obstacles":
+                ch = self.world.add_reported(payload["cells"], self._ignore_cells() | {self.cell()},
+                                             now=self.link.fleet_time())
+                if ch:
+                    self._on_map_change(ch, source=f"fish {payload['fish']}")
+            elif kind == "plan" and self.plan is not None and self.state == RUNNING:
+                self._check_conflict(payload)
+
+    def _check_conflict(self, other: dict) -> None:
+        if other not in self.fleet.plans_to_respect(self.fish.id):
+            return
+        c = first_conflict(self._remaining_plan(), other, self.cfg.companion.safety_margin_s)
+        if c is not None:
+            self.request_replan(str(c))
+
+    # ---- planning --------------------------------------------------------
+
+    def request_replan(self, reason: str, now: float | None = None) -> None:
+        """Debounced: the first trigger sets the time, later ones within the window join it."""
+        if self.replan_due is None:
+            now = time.monotonic() if now is None else now
+            self.replan_due = now + (0.0 if reason == "start" else self.cfg.companion.replan_debounce_s)
+            self.replan_reason = reason
+
+    def replan(self, reason: str) -> None:
+        now = time.monotonic()
+        while self.recent_replans and now - self.recent_replans[0] > 60.0:
+            self.recent_replans.popleft()
+        if len(self.recent_replans) >= self.cfg.companion.max_replans_per_min and not reason.startswith("obstacle"):
+            self.log.warning("replan (%s) deferred: %d replans in the last minute", reason, len(self.recent_replans))
+            self.request_replan(reason, now=now + 1.0)
+            return
+        self.recent_replans.append(now)
+        start = self.cell()
+        if reason != "start":
+            self.replans += 1
+        self.log.info("replan: %s (from %s)", reason, list(start))
+        result = self._plan(start)
+        if result is None or not result.ok:
+            self._hold(start, "no path to goal" if result is not None else "cannot plan")
+            return
+        if start == self.goal:
+            self._reached()
+            return
+        self._execute(result)
+
+    def _plan(self, start: Cell) -> PlanResult | None:
+        if not self.spec.contains(start):
+            self.log.error("fish is off the grid at %s: cannot plan", list(start))
+            return None
+        t0 = self.link.fleet_time()
+        res = reservations_for(self.fleet.plans_to_respect(self.fish.id), t0, self.sec_per_cell,
+                               self.cfg.companion.safety_margin_s, wait_s=self.sec_per_cell)
+        result = None
+        for grid in (self.world.planning_grid(t0, RECENT_OBSTACLE_S), self.world.blocked.copy()):
+            grid[start] = False  # the fish is here, whatever the evidence says
+            grid[self.goal] = self.world.blocked[self.goal]
+            try:
+                result = plan_path(grid, start, self.goal, **self.cfg.planner.kwargs(),
+                                   reservations=res if res.intervals else None)
+            except ValueError as exc:
+                self.log.error("cannot plan: %s", exc)
+                return None
+            if result.ok:
+                break
+        self.log.info("planned: %s cells, length %.2f cells, smoothed %.2f, %d waypoints, %.1f ms",
+                      len(result.cells), result.length, result.smoothed_length,
+                      len(result.waypoints), result.elapsed_s * 1e3) if result.ok else None
+        return result
+
+    def _timed_track(self, result: PlanResult, t0: float) -> tuple[list[Cell], list[float]]:
+        """The cells the fish sweeps along its waypoints, and when it enters each (fleet clock).
+
+        The fish swims the straight segments between waypoints, not the grid
+        path, so this (not ``result.cells``) is what the fleet must keep clear.
+        With reservations the planner's times give arrival and departure at each
+        waypoint (waits included); without, the fish leaves at t0 at its speed.
+        """
+        wps = result.waypoints
+        if result.times:
+            first = {c: result.times[i] for i, c in reversed(list(enumerate(result.cells)))}
+            last = {c: result.times[i] for i, c in enumerate(result.cells)}
+        else:
+            first, last, t = {}, {}, t0
+            for i, c in enumerate(wps):
+                if i:
+                    t += math.dist(wps[i - 1], c) * self.sec_per_cell
+                first[c] = last[c] = t
+        cells, times = [wps[0]], [first[wps[0]]]
+        for a, b in zip(wps, wps[1:]):
+            ta, tb = last[a], first[b]
+            seg = segment_cells(a, b)
+            length = math.dist(a, b) or 1.0
+            for c in seg[1:]:
+                s = ((c[0] - a[0]) * (b[0] - a[0]) + (c[1] - a[1]) * (b[1] - a[1])) / (length * length)
+                t = max(times[-1], ta + min(max(s, 0.0), 1.0) * (tb - ta))
+                if c != cells[-1]:
+                    cells.append(c)
+                    times.append(t)
+        return cells, times
+
+    def _execute(self, result: PlanResult) -> None:
+        waypoints = result.waypoints[1:]  # the fish is at the first one
+        holds = _hold_times(result.cells, result.times, waypoints)
+        home = self.link.state.home
+        items = waypoint_items([self.spec.cell_latlon(c) for c in waypoints], (home.lat, home.lon),
+                               self.spec.depth_m)
+        items = [items[0]] + [_with_hold(it, h) for it, h in zip(items[1:], holds)]
+        upload = self.link.upload_mission(items)
+        if not upload.ok:
+            self.log.error("upload of %d items failed: %s after %.0f ms", len(items), upload.error,
+                           upload.elapsed_s * 1e3)
+            self.request_replan("upload failed", now=time.monotonic() + 1.0)
+            return
+        self.log.info("uploaded %d items in %.0f ms (%d retries)", len(items), upload.elapsed_s * 1e3,
+                      upload.retries)
+        try:
+            self._start_mission()
+        except LinkError as exc:  # CommandRejected and CommandTimeout too
+            self.log.error("could not start the mission: %s", exc)
+            self.request_replan("mission start failed", now=time.monotonic() + 1.0)
+            return
+        self.mission_last_seq = len(items) - 1
+        self.track, times = self._timed_track(result, self.link.fleet_time())
+        self.plan = self._plan_payload("planned", result, self.track, times)
+        self._publish_plan()
+        self._set_state(RUNNING, f"plan {self.seq}: {len(waypoints)} waypoints")
+
+    def _start_mission(self) -> None:
+        st = self.link.state
+        if self.cfg.companion.arm and not st.armed:
+            self.link.arm()
+        self.link.set_current(1)
+        if st.custom_mode != MODE_AUTO:
+            self.link.set_mode_until_accepted(MODE_AUTO, time.monotonic() + MODE_RETRY_S)
+        self.link.start_mission()
+
+    def _hold(self, cell: Cell, why: str) -> None:
+        try:
+            self.link.set_mode(MODE_POSHOLD)
+        except LinkError as exc:
+            self.log.error("could not switch to POSHOLD: %s", exc)
+        self.track = []
+        self.plan = self._still_payload("no_path", cell)
+        self._publish_plan()
+        self._set_state(HOLDING, f"{why}: holding at {list(cell)}, status no_path")
+
+    def _reached(self) -> None:
+        self.track = []
+        self.plan = self._still_payload("reached", self.goal)
+        self._publish_plan()
+        self._set_state(REACHED, f"reached goal {list(self.goal)}")
+
+    def _check_progress(self) -> None:
+        cell = self.cell()
+        gn, ge = self.spec.cell_center_ne(self.goal)
+        st = self.link.state
+        n, e = self.spec.latlon_to_ne(st.position.lat, st.position.lon)
+        done = st.last_reached is not None and st.last_reached >= self.mission_last_seq
+        if math.hypot(n - gn, e - ge) <= REACHED_RADIUS_CELLS * self.spec.cell_m and done:
+            self._reached()
+            return
+        self._check_schedule()
+        off = _distance_to_track(self.spec.ne_to_rc(n, e), self._remaining_track() or self.track)
+        if off * self.spec.cell_m > self.cfg.companion.off_path_margin_m:
+            self.request_replan(f"off path by {off * self.spec.cell_m:.1f} m at {list(cell)}")
+
+    def _check_schedule(self) -> None:
+        """Republish the plan shifted in time when the fish runs late or early by half the margin.
+
+        The vehicle slows in turns and meets currents, so its real schedule
+        drifts from the planned one; the fleet reserves against what is published.
+        """
+        now = self.link.fleet_time()
+        cell = self.cell()
+        cells, times = self.plan["cells"], self.plan["times"]
+        k = self._track_index(cell, cells)
+        lag = now - times[k]
+        # entry times are per cell, so the fish is anywhere up to one cell time past times[k]
+        slack = self.cfg.companion.safety_margin_s / 2 + 0.5 * self.sec_per_cell
+        if abs(lag) <= slack or k + 1 >= len(cells):
+            return
+        self.seq += 1
+        self.plan = {**self.plan, "seq": self.seq, "stamp": now,
+                     "cells": cells[k:], "times": [t + lag for t in times[k:]]}
+        self._publish_plan()
+        for other in self.fleet.plans_to_respect(self.fish.id):
+            c = first_conflict(self.plan, other, self.cfg.companion.safety_margin_s)
+            if c is not None:
+                self.request_replan(f"running {lag:+.1f} s off schedule: {c}")
+                return
+
+    @staticmethod
+    def _track_index(cell: Cell, cells) -> int:
+        return min(range(len(cells)), key=lambda i: abs(cells[i][0] - cell[0]) + abs(cells[i][1] - cell[1]))
+
+    def _remaining_track(self) -> list[Cell]:
+        if not self.track:
+            return []
+        return self.track[self._track_index(self.cell(), self.track):]
+
+    def _remaining_plan(self) -> dict:
+        now = self.link.fleet_time()
+        cells, times = self.plan["cells"], self.plan["times"]
+        k = next((i for i in range(len(times) - 1) if times[i + 1] >= now), len(times) - 1)
+        return {**self.plan, "cells": cells[k:], "times": times[k:]}
+
+    # ---- link ------------------------------------------------------------
+
+    def _check_link(self) -> bool:
+        """True while the link is lost (nothing else to do); handles lost -> back."""
+        lost = self.link.lost
+        if lost and self.state != LOST:
+            self._before_lost = self.state
+            self._set_state(LOST, "link lost: vehicle silent")
+        elif not lost and self.state == LOST:
+            self._set_state(self._before_lost, "link back")
+            if self._before_lost in (RUNNING, HOLDING):
+                self.request_replan("link back")
+        return lost
+
+    # ---- payloads --------------------------------------------------------
+
+    def _set_state(self, state: str, detail: str) -> None:
+        self.state = state
+        self.log.info("%s (%s)", state, detail)
+        if self.bus is not None:
+            self.bus.publish("status", {
+                "schema": busmod.SCHEMA_STATUS, "fleet": self.cfg.fleet, "fish": self.fish.id,
+                "stamp": self._stamp(), "state": state, "detail": detail,
+                "replans": self.replans, "sonar_rejected": self.sonar_rejected,
+                "link": self.link.stats() if self.link is not None else {},
+            })
+
+    def _stamp(self) -> float:
+        t = self.link.fleet_time() if self.link is not None else None
+        return t if t is not None else time.time()
+
+    def _plan_payload(self, status: str, r: PlanResult, cells: list[Cell], times: list[float]) -> dict:
+        self.seq += 1
+        wps = []
+        for c in r.waypoints:
+            lat, lon = self.spec.cell_latlon(c)
+            wps.append({"lat": lat, "lon": lon, "depth": self.spec.depth_m, "row": c[0], "col": c[1]})
+        return {
+            "schema": busmod.SCHEMA_PLAN, "fleet": self.cfg.fleet, "fish": self.fish.id, "seq": self.seq,
+            "stamp": self.link.fleet_time(), "status": status, "start": list(r.cells[0]), "goal": list(self.goal),
+            "cells": [list(c) for c in cells], "times": times, "waypoints": wps,
+            "length_m": path_length(r.waypoints) * self.spec.cell_m,
+            "planner": {"algorithm": r.params.get("algorithm", "aco"), "ants": r.params.get("ants"),
+                        "iterations": r.params.get("iterations"), "best_iteration": r.best_iteration,
+                        "rho_final": r.rho_final, "elapsed_s": r.elapsed_s},
+            "replans": self.replans,
+        }
+
+    def _still_payload(self, status: str, cell: Cell) -> dict:
+        self.seq += 1
+        lat, lon = self.spec.cell_latlon(cell)
+        return {
+            "schema": busmod.SCHEMA_PLAN, "fleet": self.cfg.fleet, "fish": self.fish.id, "seq": self.seq,
+            "stamp": self.link.fleet_time(), "status": status, "start": list(cell), "goal": list(self.goal),
+            "cells": [list(cell)], "times": [self.link.fleet_time()],
+            "waypoints": [{"lat": lat, "lon": lon, "depth": self.spec.depth_m, "row": cell[0], "col": cell[1]}],
+            "length_m": 0.0, "planner": {}, "replans": self.replans,
+        }
+
+    def _publish_plan(self) -> None:
+        self.fleet.update_plan(self.plan)
+        if self.bus is not None:
+            self.bus.publish("plan", dict(self.plan))
+
+    def _publish_pose(self, to_bus: bool) -> None:
+        """Every tick into the local fleet state (siblings filter our echoes), ~2 Hz onto the bus."""
+        s = self.link.state
+        if s.position is None or self.link.fleet_time() is None:
+            return
+        r, c = self.cell()
+        pose = {"schema": busmod.SCHEMA_POSE, "fleet": self.cfg.fleet, "fish": self.fish.id,
+                "stamp": self.link.fleet_time(), "lat": s.position.lat, "lon": s.position.lon,
+                "depth": s.position.depth_m, "heading": s.heading_deg, "row": r, "col": c, "state": self.state,
+                "link": "lost" if self.link.lost else "ok", "armed": s.armed, "mode": s.custom_mode}
+        self.fleet.update_pose(pose)
+        if self.bus is not None and to_bus:
+            self.bus.publish("pose", pose)
+
+    def _obstacles_payload(self, change: Change) -> dict:
+        return {"schema": busmod.SCHEMA_OBSTACLES, "fleet": self.cfg.fleet, "fish": self.fish.id,
+                "stamp": self.link.fleet_time(), "cells": sorted(map(list, change.blocked)),
+                "cleared": sorted(map(list, change.cleared))}
+
+
+# --------------------------------------------------------------------------
+# Helpers on cells and missions
+# --------------------------------------------------------------------------
+
+
+def _drain(q: queue.Queue, limit: int = 500) -> list:
+    out = []
+    while len(out) < limit:
+        try:
+            out.append(q.get_nowait())
+        except queue.Empty:
+            break
+    return out
+
+
+def _distance_to_track(rc: tuple[float, float], track: list[Cell]) -> float:
+    """Distance (cells) from a fractional (row, col) point to the nearest swept cell centre."""
+    if not track:
+        return 0.0
+    return min(math.hypot(rc[0] - (r + 0.5), rc[1] - (c + 0.5)) for r, c in track)
+
+
+def _hold_times(cells: list[Cell], times: list[float], waypoints: list[Cell]) -> list[float]:
+    """Seconds to wait at each waypoint: the planned waits in its cell (0 without reservations)."""
+    if not times:
+        return [0.0] * len(waypoints)
+    waits: dict[Cell, float] = {}
+    for k in range(len(cells) - 1):
+        if cells[k] == cells[k + 1]:
+            waits[cells[k]] = waits.get(cells[k], 0.0) + times[k + 1] - times[k]
+    return [waits.pop(w, 0.0) for w in waypoints]
+
+
+def _with_hold(item: MissionItem, hold_s: float) -> MissionItem:
+    """MAV_CMD_NAV_WAYPOINT param1 is the hold time at the waypoint (s)."""
+    return item if hold_s <= 0 else MissionItem(**{**vars(item), "param1": float(round(hold_s, 2))})
+
+
+# --------------------------------------------------------------------------
+# The process
+# --------------------------------------------------------------------------
+
+
+class Companion:
+    """The daemon process: a Zenoh session, the fleet state, one agent per configured fish."""
+
+    def __init__(self, cfg: FleetConfig, use_bus: bool = True):
+        self.cfg = cfg
+        chart = load_map(cfg.chart) if cfg.chart else None
+        if chart is not None and chart.shape != cfg.grid.shape:
+            raise ConfigError(f"{cfg.source}: grid.chart: map is {chart.shape[0]} x {chart.shape[1]}, "
+                              f"grid is {cfg.grid.rows} x {cfg.grid.cols}")
+        plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # load the numba kernels now
+        self.fleet_state = FleetState({f.id: f.priority for f in cfg.fish}, cfg.companion.release_after_s)
+        self.session = None
+        self.bus = None
+        if use_bus:
+            import zenoh
+
+            z = cfg.zenoh
+            self.session = zenoh.open(busmod.zenoh_config(z.mode, z.listen, z.connect, z.config_file))
+            self.bus = busmod.Bus(self.session, cfg.fleet, z.fleet_key)
+        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus) for f in cfg.fish]
+        self.local_ids = {f.id for f in cfg.fish}
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        threads = [threading.Thread(target=a.run, args=(self.stop,), name=f"fish-{a.fish.id}", daemon=True)
+                   for a in self.agents]
+        if self.bus is not None:
+            for a in self.agents:
+                self.bus.announce(a.fish.id)
+            threads.append(threading.Thread(target=self._dispatch, name="bus", daemon=True))
+        for t in threads:
+            t.start()
+        log.info("companion ready: fleet %s, fish %s", self.cfg.fleet, sorted(self.local_ids))
+        try:
+            while not self.stop.wait(0.5):
+                pass
+        finally:
+            self.stop.set()
+            for t in threads:
+                t.join(5.0)
+            self.close()
+
+    def _dispatch(self) -> None:
+        """Bus inbox -> fleet state and agents (runs on its own thread, never in a Zenoh callback)."""
+        while not self.stop.is_set():
+            try:
+                msg = self.bus.inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.handle(msg)
+
+    def handle(self, msg: busmod.Message) -> None:
+        if msg.topic == "alive":
+            self.fleet_state.set_alive(msg.fish, msg.data["alive"])
+            if msg.fish not in self.local_ids:
+                log.info("fish %d %s the bus", msg.fish, "joined" if msg.data["alive"] else "left")
+            return
+        others = [a for a in self.agents if a.fish.id != msg.fish]
+        if msg.topic == "plan":
+            # a local fish's plan is already in the fleet state; its siblings still need to hear of it
+            if self.fleet_state.update_plan(msg.data) or msg.fish in self.local_ids:
+                for a in others:
+                    a.events.put(("plan", msg.data))
+        elif msg.topic == "pose" and msg.fish not in self.local_ids:
+            self.fleet_state.update_pose(msg.data)
+        elif msg.topic == "obstacles" and msg.data.get("cells"):
+            for a in others:
+                a.events.put(("obstacles", msg.data))
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+        if self.session is not None:
+            self.session.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="shoal companion", description="Run the companion daemon for the fleet.")
+    ap.add_argument("--config", default="config/fleet.toml", help="fleet config (default config/fleet.toml)")
+    ap.add_argument("--fish", type=int, nargs="+", metavar="ID", help="serve only these fish")
+    ap.add_argument("-v", "--verbose", action="store_true", help="MAVLink-level detail")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(message)s", stream=sys.stdout)
+    if not args.verbose:
+        logging.getLogger("companion.mavlink").setLevel(logging.WARNING)
+    try:
+        cfg = load_fleet(args.config)
+        if args.fish:
+            cfg = cfg.select(args.fish)
+        comp = Companion(cfg)
+    except (ConfigError, ValueError) as exc:
+        print(f"shoal companion: {exc}", file=sys.stderr)
+        return 2
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: comp.stop.set())
+    comp.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""`shoal demo`: emulator + companion + monitor on the paper's map, end to end, on one machine.
+
+Starts ``shoal sitl`` (the scenario at a speedup) and ``shoal companion`` (all
+fish) as child processes, watches the fleet over Zenoh like a monitor, shows a
+status line per fish, and ends when every fish has reached its goal or at
+``--timeout``. Then it stops the children (also on Ctrl-C and on failure),
+prints a summary table from the emulator's ground truth, and writes under
+``--out``: ``trajectories.png``, ``sitl-log.jsonl``, ``sitl-summary.json``,
+``plans.jsonl`` (every plan heard on the bus), ``companion.log``, ``sitl.log``.
+
+Exit code 0 only if every fish arrived (emulator's final cell = goal) with zero collisions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from companion import bus as busmod
+from companion.config import ConfigError, load_fleet
+from companion.grid import path_length
+
+READY_TIMEOUT_S = 60.0
+
+
+class Child:
+    """A child process whose output goes to a file; ready when a line appears in it."""
+
+    def __init__(self, name: str, args: list[str], log_path: Path):
+        self.name = name
+        self.log_path = log_path
+        self._log = open(log_path, "w", encoding="utf-8")
+        self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
+                                      env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+
+    def wait_for(self, text: str, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if text in self.log_path.read_text(encoding="utf-8", errors="replace"):
+                return
+            if self.popen.poll() is not None:
+                break
+            time.sleep(0.1)
+        tail = self.log_path.read_text(encoding="utf-8", errors="replace").splitlines()[-15:]
+        raise RuntimeError(f"{self.name} did not start (exit code {self.popen.poll()}):\n  " + "\n  ".join(tail))
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        if self.popen.poll() is None:
+            os.killpg(self.popen.pid, signal.SIGINT)
+            try:
+                self.popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait(5)
+        self._log.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="shoal demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="config/scenarios/paper30.toml")
+    ap.add_argument("--config", default="config/fleet.toml")
+    ap.add_argument("--timeout", type=float, default=300.0, help="wall seconds before giving up (default 300)")
+    ap.add_argument("--speedup", type=float, default=4.0, help="emulator speedup (default 4)")
+    ap.add_argument("--out", default="demo-out", help="output directory (default demo-out/)")
+    args = ap.parse_args(argv)
+    try:
+        from sitl.scenario import load_scenario
+
+        cfg = load_fleet(args.config)
+        scenario = load_scenario(args.scenario)
+        bad = cfg.grid.agrees_with(scenario.grid)
+        if bad:
+            raise ConfigError(f"{args.config} and {args.scenario} disagree on grid {', '.join(bad)}")
+    except (ConfigError, ValueError) as exc:
+        print(f"shoal demo: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    children: list[Child] = []
+    interrupted = []
+    signal.signal(signal.SIGTERM, lambda *_: interrupted.append(1))
+    try:
+        return _run(cfg, scenario, args, out, children, interrupted)
+    except KeyboardInterrupt:
+        print("\nshoal demo: interrupted", file=sys.stderr)
+        return 1
+    except RuntimeError as exc:
+        print(f"shoal demo: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for c in reversed(children):
+            c.stop()
+
+
+def _run(cfg, scenario, args, out: Path, children: list, interrupted: list) -> int:
+    import zenoh
+
+    py = sys.executable
+    sitl = Child("emulator", [py, "-m", "sitl", "--scenario", args.scenario, "--speedup", str(args.speedup),
+                              "--log", str(out / "sitl-log.jsonl"), "--summary", str(out / "sitl-summary.json")],
+                 out / "sitl.log")
+    children.append(sitl)
+    sitl.wait_for("shoal-sitl ready", READY_TIMEOUT_S)
+    comp = Child("companion", [py, "-m", "companion", "--config", args.config], out / "companion.log")
+    children.append(comp)
+    comp.wait_for("companion ready", READY_TIMEOUT_S)
+    endpoints = list(cfg.zenoh.listen or cfg.zenoh.connect)
+    conf = busmod.zenoh_config("peer", (), endpoints, None)
+    goals = {f.id: f.goal for f in cfg.fish}
+    t0 = time.monotonic()
+    with zenoh.open(conf) as session, open(out / "plans.jsonl", "w", encoding="utf-8") as plans_file:
+        b = busmod.Bus(session, cfg.fleet, cfg.zenoh.fleet_key)
+        latest: dict[int, dict] = {}
+        first: dict[int, dict] = {}
+        states: dict[int, str] = {}
+        while time.monotonic() - t0 < args.timeout and not interrupted:
+            _drain(b, latest, first, states, plans_file)
+            if any(c.popen.poll() is not None for c in children):
+                raise RuntimeError(f"a child process exited early; see {out}/sitl.log and {out}/companion.log")
+            _progress(goals, latest, states, time.monotonic() - t0)
+            if all(latest.get(f, {}).get("status") == "reached" for f in goals):
+                break
+        b.close()
+    sys.stderr.write("\n")
+    elapsed = time.monotonic() - t0
+    for c in reversed(children):
+        c.stop()
+    return _report(cfg, scenario, out, goals, latest, first, elapsed)
+
+
+def _drain(b, latest, first, states, plans_file) -> None:
+    try:
+        msg = b.inbox.get(timeout=0.25)
+    except queue.Empty:
+        return
+    while True:
+        if msg.topic == "plan":
+            plans_file.write(json.dumps(msg.data) + "\n")
+            plans_file.flush()
+            if msg.fish not in latest or msg.data["seq"] > latest[msg.fish]["seq"]:
+                latest[msg.fish] = msg.data
+            if msg.data["status"] == "planned":
+                first.setdefault(msg.fish, msg.data)
+        elif msg.topic == "status":
+            states[msg.fish] = msg.data.get("state", "?")
+        try:
+            msg = b.inbox.get_nowait()
+        except queue.Empty:
+            return
+
+
+_last_line = [""]
+
+
+def _progress(goals, latest, states, elapsed: float) -> None:
+    """One status line per fish state change (redrawn in place on a terminal)."""
+    parts = []
+    for fid in sorted(goals):
+        p = latest.get(fid)
+        parts.append(f"fish {fid}: {states.get(fid, 'starting')}" + (f" (plan {p['seq']})" if p else ""))
+    line = " | ".join(parts)
+    if line == _last_line[0]:
+        return
+    _last_line[0] = line
+    if sys.stderr.isatty():
+        sys.stderr.write(f"\r\x1b[K[{elapsed:5.0f} s] {line}")
+    else:
+        sys.stderr.write(f"[{elapsed:5.0f} s] {line}\n")
+    sys.stderr.flush()
+
+
+def _report(cfg, scenario, out: Path, goals, latest, first, elapsed: float) -> int:
+    from companion.fleetplot import plot_demo, tracks_from_log
+
+    summary_path = out / "sitl-summary.json"
+    if not summary_path.exists():
+        print(f"shoal demo: the emulator wrote no summary ({summary_path})", file=sys.stderr)
+        return 1
+    summary = json.loads(summary_path.read_text())
+    ok = summary.get("collisions", 1) == 0
+    print(f"\nshoal demo: {elapsed:.0f} s wall, {summary['sim_time_s']:.0f} s simulated, "
+          f"{summary['collisions']} collisions")
+    print(f"{'fish':>4} {'arrived':>8} {'final':>8} {'sim t(s)':>9} {'swum(m)':>8} {'planned(m)':>11} "
+          f"{'replans':>8} {'collisions':>10}")
+    for fid in sorted(goals):
+        s = summary["fish"].get(str(fid), {})
+        arrived = tuple(s.get("final_cell", ())) == tuple(goals[fid])
+        ok &= arrived and s.get("collisions", 1) == 0
+        p0 = first.get(fid)
+        planned = path_length([(w["row"], w["col"]) for w in p0["waypoints"]]) * cfg.grid.cell_m if p0 else float("nan")
+        t_arr = latest.get(fid, {}).get("stamp", float("nan")) - (p0["stamp"] if p0 else float("nan"))
+        replans = latest.get(fid, {}).get("replans", 0)
+        print(f"{fid:>4} {'yes' if arrived else 'NO':>8} {str(s.get('final_cell')):>8} {t_arr:>9.1f} "
+              f"{s.get('distance_m', float('nan')):>8.1f} {planned:>11.1f} {replans:>8} {s.get('collisions', '?'):>10}")
+    png = plot_demo(
+        scenario.chart, scenario.uncharted,
+        [list(m.cells) for m in scenario.moving], tracks_from_log(out / "sitl-log.jsonl", cfg.grid.cell_m),
+        {f.id: f.start for f in scenario.fish}, goals, out / "trajectories.png",
+        f"shoal demo: {len(goals)} fish on {cfg.grid.rows} x {cfg.grid.cols}, adaptive ACO",
+    )
+    print(f"wrote {png}, {out}/plans.jsonl, {out}/sitl-log.jsonl, {summary_path}")
+    print("demo OK: every fish arrived, no collisions" if ok else "demo FAILED: see the table above")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
