@@ -1,0 +1,112 @@
+"""Reservations, conflicts and the fleet priority rule (companion.fleet), on plans checkable by hand."""
+
+import math
+
+from companion.fleet import FleetState, first_conflict, occupancy, outranks
+
+
+def plan(fish, cells, times, status="planned", seq=1):
+    return {"fish": fish, "seq": seq, "status": status, "cells": [list(c) for c in cells], "times": list(times)}
+
+
+def test_occupancy_widens_every_cell_and_holds_the_last_one_forever():
+    p = plan(1, [(0, 0), (0, 1), (0, 2)], [10.0, 11.0, 12.0])
+    assert occupancy(p, 0.5) == [((0, 0), 9.5, 11.5), ((0, 1), 10.5, 12.5), ((0, 2), 11.5, math.inf)]
+
+
+def test_vertex_conflict_same_cell_overlapping_times():
+    a = plan(1, [(0, 0), (0, 1), (0, 2)], [0.0, 1.0, 2.0])
+    b = plan(2, [(1, 1), (0, 1), (-1, 1)], [0.5, 1.5, 2.5])
+    c = first_conflict(a, b, 0.0)
+    assert (c.kind, c.cell, c.t, c.other) == ("vertex", (0, 1), 1.5, 2)
+
+
+def test_no_conflict_when_times_are_apart_and_margin_makes_one():
+    a = plan(1, [(0, 0), (0, 1), (0, 2)], [0.0, 1.0, 2.0])
+    b = plan(2, [(1, 1), (0, 1), (-1, 1)], [3.0, 4.0, 5.0])  # b in (0,1) over [4, 5], a over [1, 2]
+    assert first_conflict(a, b, 0.0) is None
+    c = first_conflict(a, b, 2.0)  # b's interval widened to [2, 7] touches a's [1, 2]
+    assert (c.kind, c.cell, c.t) == ("vertex", (0, 1), 2.0)
+
+
+def test_swap_conflict_adjacent_cells_exchanged_in_the_same_interval():
+    # a: (0,0) -> (0,1) over [0, 1]; b: (0,1) -> (0,0) over [0, 1]; then both leave to far cells at 1
+    a = plan(1, [(0, 0), (0, 1), (3, 3)], [0.0, 1.0, 1.0])
+    b = plan(2, [(0, 1), (0, 0), (4, 4)], [0.0, 1.0, 1.0])
+    c = first_conflict(a, b, 0.0)
+    assert (c.kind, c.cell, c.t, c.other) == ("swap", (0, 0), 0.0, 2)
+
+
+def test_swap_in_disjoint_intervals_is_no_conflict():
+    a = plan(1, [(0, 0), (0, 1), (3, 3)], [0.0, 1.0, 1.0])
+    b = plan(2, [(5, 5), (0, 1), (0, 0), (4, 4)], [0.0, 5.0, 6.0, 6.0])
+    assert first_conflict(a, b, 0.0) is None
+
+
+def test_goal_is_held_forever():
+    parked = plan(1, [(2, 2)], [0.0], status="reached")
+    late = plan(2, [(2, 1), (2, 2), (2, 3)], [1000.0, 1001.0, 1002.0])
+    c = first_conflict(late, parked, 0.0)
+    assert (c.kind, c.cell, c.t, c.other) == ("vertex", (2, 2), 1001.0, 1)
+
+
+def test_disjoint_paths_do_not_conflict():
+    a = plan(1, [(0, 0), (0, 1)], [0.0, 1.0])
+    b = plan(2, [(5, 0), (5, 1)], [0.0, 1.0])
+    assert first_conflict(a, b, 3.0) is None
+
+
+def test_outranks_lower_number_first_then_lower_id():
+    assert outranks(1, 5, 2, 1)
+    assert not outranks(2, 1, 1, 5)
+    assert outranks(3, 2, 3, 4)
+    assert not outranks(3, 4, 3, 2)
+
+
+def test_stale_seq_is_rejected_and_counted_duplicate_is_not_counted():
+    fs = FleetState({}, release_after_s=30.0)
+    assert fs.update_plan(plan(1, [(0, 0)], [0.0], seq=5))
+    assert not fs.update_plan(plan(1, [(0, 1)], [0.0], seq=4))
+    assert fs.stale == 1
+    assert not fs.update_plan(plan(1, [(0, 1)], [0.0], seq=5))  # the same plan heard twice
+    assert fs.stale == 1
+    assert fs.update_plan(plan(1, [(0, 2)], [0.0], seq=6))
+    assert fs.peers[1].plan["cells"] == [[0, 2]]
+
+
+def test_plans_to_respect_higher_priority_and_every_still_fish():
+    fs = FleetState({1: 2, 2: 1, 3: 3}, release_after_s=30.0)  # fish 2 first, then 1, then 3
+    p1 = plan(1, [(0, 0), (0, 1)], [0.0, 1.0])
+    p2 = plan(2, [(1, 0), (1, 1)], [0.0, 1.0])
+    p3 = plan(3, [(2, 2)], [0.0], status="holding")
+    for p in (p1, p2, p3):
+        fs.update_plan(p)
+    assert fs.plans_to_respect(2, now_mono=0.0) == [p3]
+    assert fs.plans_to_respect(1, now_mono=0.0) == [p2, p3]
+    assert fs.plans_to_respect(3, now_mono=0.0) == [p1, p2]
+
+
+def test_priority_defaults_to_id():
+    fs = FleetState({}, release_after_s=30.0)
+    fs.update_plan(plan(1, [(0, 0), (0, 1)], [0.0, 1.0]))
+    fs.update_plan(plan(2, [(1, 0), (1, 1)], [0.0, 1.0]))
+    assert [p["fish"] for p in fs.plans_to_respect(2, now_mono=0.0)] == [1]
+    assert fs.plans_to_respect(1, now_mono=0.0) == []
+
+
+def test_lost_fish_is_released_after_release_after_s():
+    fs = FleetState({}, release_after_s=30.0)
+    p1 = plan(1, [(0, 0), (0, 1)], [0.0, 1.0])
+    fs.update_plan(p1)
+    fs.set_alive(1, False, now=100.0)
+    assert fs.plans_to_respect(2, now_mono=130.0) == [p1]  # exactly release_after_s: still held
+    assert fs.plans_to_respect(2, now_mono=130.5) == []
+    fs.set_alive(1, True)
+    assert fs.plans_to_respect(2, now_mono=1000.0) == [p1]
+
+
+def test_positions_exclude_the_asking_fish():
+    fs = FleetState({}, release_after_s=30.0)
+    fs.update_pose({"fish": 1, "row": 3, "col": 4})
+    fs.update_pose({"fish": 2, "row": 5, "col": 6})
+    assert fs.positions(exclude=1) == [(5, 6)]
