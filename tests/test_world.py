@@ -1,0 +1,140 @@
+"""The world model (companion.world): sonar decoding and evidence on a 5 x 5 grid, by hand.
+
+The fish sits at the centre of cell (2, 0), i.e. (north, east) = (-2.5, 0.5); a
+beam at bearing 90 (east) runs along row 2. A range of 1.5 m puts the return on
+the west face of cell (2, 2): the beam crosses (2, 1) (a miss, -0.4) and stops
+in (2, 2) (a hit, +0.9).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.grid import GridSpec
+from companion.world import BLOCKED_AT, HIT, MISS, UINT16_MAX, BadScan, Change, Scan, WorldView
+
+SPEC = GridSpec(rows=5, cols=5, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
+FISH_N, FISH_E = SPEC.cell_center_ne((2, 0))
+EAST_HIT = Scan(bearings_deg=(90.0,), ranges_m=(1.5,), max_range_m=5.0)  # return from cell (2, 2)
+EAST_FREE = Scan(bearings_deg=(90.0,), ranges_m=(None,), max_range_m=5.0)  # nothing within 5 m
+
+
+def ping(world: WorldView, scan: Scan = EAST_HIT, now: float = 0.0, ignore=frozenset()) -> Change:
+    return world.integrate(scan, FISH_N, FISH_E, set(ignore), now=now)
+
+
+# ---- Scan.decode -----------------------------------------------------------
+
+
+def test_decode_skips_unused_sectors_and_reads_max_plus_one_as_nothing_seen():
+    # sector 0 unused, sector 1 a 3 m return, sector 2 max_distance + 1 (the whole beam free)
+    scan = Scan.decode([UINT16_MAX, 300, 501], 10.0, -10.0, 10, 500, heading_deg=0.0)
+    assert scan == Scan(bearings_deg=(0.0, 10.0), ranges_m=(3.0, None), max_range_m=5.0)
+
+
+def test_decode_adds_the_heading_to_every_bearing():
+    scan = Scan.decode([200, 200], 15.0, -7.5, 10, 500, heading_deg=90.0)
+    assert scan.bearings_deg == (82.5, 97.5)
+
+
+def test_decode_skips_readings_below_min_and_zero():
+    scan = Scan.decode([5, 0, 120], 10.0, 0.0, 10, 500, heading_deg=0.0)
+    assert scan == Scan(bearings_deg=(20.0,), ranges_m=(1.2,), max_range_m=5.0)
+
+
+@pytest.mark.parametrize("increment, offset", [(0.0, 0.0), (math.nan, 0.0), (-5.0, 0.0), (10.0, math.nan)])
+def test_decode_refuses_angles_that_make_no_scan(increment, offset):
+    with pytest.raises(BadScan):
+        Scan.decode([100], increment, offset, 10, 500, heading_deg=0.0)
+
+
+def test_decode_refuses_an_empty_range():
+    with pytest.raises(BadScan, match="500/500"):
+        Scan.decode([100], 10.0, 0.0, 500, 500, heading_deg=0.0)
+
+
+# ---- evidence ------------------------------------------------------------------
+
+
+def test_one_return_does_not_block_a_cell_two_do():
+    world = WorldView(SPEC)
+    assert ping(world) == Change()
+    assert world.logodds[2, 2] == pytest.approx(HIT)
+    assert world.logodds[2, 1] == pytest.approx(MISS)  # the beam passed it
+    assert ping(world, now=4.0) == Change(blocked={(2, 2)})
+    assert world.logodds[2, 2] == pytest.approx(2 * HIT)
+    assert world.sonar_blocked() == {(2, 2)}
+    assert world.seen_at == {(2, 2): 4.0}
+    assert int(world.blocked.sum()) == 1
+
+
+def test_a_blocked_cell_clears_after_enough_misses():
+    world = WorldView(SPEC)
+    for _ in range(4):  # 4 x 0.9 clamps to 3.0
+        ping(world)
+    assert world.logodds[2, 2] == pytest.approx(3.0)
+    for _ in range(3):  # 2.6, 2.2, 1.8: still blocked
+        assert ping(world, EAST_FREE) == Change()
+    assert ping(world, EAST_FREE) == Change(cleared={(2, 2)})  # 1.4 < 1.5
+    assert not world.blocked.any()
+
+
+def test_a_hit_explained_by_a_charted_cell_adds_nothing():
+    chart = np.zeros(SPEC.shape, bool)
+    chart[2, 2] = True
+    world = WorldView(SPEC, chart)
+    assert ping(world) == Change()
+    assert ping(world) == Change()
+    assert world.logodds[2, 2] == 0.0
+    assert world.blocked[2, 2] and world.sonar_blocked() == set()
+    assert world.logodds[2, 1] == pytest.approx(2 * MISS)
+
+
+def test_charted_cells_stay_blocked_whatever_the_beams_say():
+    chart = np.zeros(SPEC.shape, bool)
+    chart[2, 3] = True
+    world = WorldView(SPEC, chart)
+    for _ in range(10):
+        assert ping(world, EAST_FREE) == Change()
+    assert world.blocked[2, 3] and world.logodds[2, 3] == 0.0
+
+
+def test_ignored_cells_take_no_evidence():
+    world = WorldView(SPEC)
+    for _ in range(3):
+        assert ping(world, ignore={(2, 2)}) == Change()  # another fish's echo
+    assert world.logodds[2, 2] == 0.0
+
+
+def test_reported_cells_count_as_confirmed():
+    world = WorldView(SPEC)
+    assert world.add_reported([[0, 4]], now=1.0) == Change(blocked={(0, 4)})
+    assert world.logodds[0, 4] == BLOCKED_AT
+
+
+# ---- planning grid ---------------------------------------------------------
+
+
+def test_planning_grid_grows_recent_cells_by_one_and_forgets_old_ones():
+    world = WorldView(SPEC)
+    ping(world, now=10.0)
+    ping(world, now=10.0)  # (2, 2) blocked at t = 10
+    grown = world.planning_grid(now=15.0, recent_s=10.0)
+    expected = np.zeros(SPEC.shape, bool)
+    expected[1:4, 1:4] = True  # (2, 2) and its 8 neighbours
+    assert (grown == expected).all()
+    assert not world.blocked[1, 1]  # the belief itself is not grown
+    later = world.planning_grid(now=20.5, recent_s=10.0)
+    assert np.argwhere(later).tolist() == [[2, 2]]
+
+
+def test_planning_grid_clips_at_the_edge_and_leaves_the_chart_alone():
+    chart = np.zeros(SPEC.shape, bool)
+    chart[4, 0] = True
+    world = WorldView(SPEC, chart)
+    world.add_reported([[0, 4]], now=0.0)
+    assert np.argwhere(world.planning_grid(now=1.0, recent_s=10.0)).tolist() == [
+        [0, 3], [0, 4], [1, 3], [1, 4], [4, 0]]
