@@ -30,7 +30,7 @@ import numpy as np
 
 from companion import bus as busmod
 from companion.config import ConfigError, FishConfig, FleetConfig, load_fleet
-from companion.fleet import FleetState, first_conflict, reservations_for
+from companion.fleet import FleetState, first_conflict, outranks, reservations_for
 from companion.grid import Cell, load_map, path_length
 from companion.mavlink import MODE_AUTO, MODE_POSHOLD
 from companion.mavlink.link import CommandRejected, LinkError, VehicleLink
@@ -222,6 +222,16 @@ class FishAgent:
                     self._on_map_change(ch, source=f"fish {payload['fish']}")
             elif kind == "plan" and self.plan is not None and self.state == RUNNING:
                 self._check_conflict(payload)
+            elif kind == "plan" and self.state == HOLDING and self._may_open_the_way(payload):
+                # a fish we planned around moved on or arrived: the way may be open now (a
+                # holding fish's own no_path plan opens nothing, so two holders do not ping-pong)
+                self.request_replan(f"fish {payload['fish']} {payload['status']} plan {payload['seq']}")
+
+    def _may_open_the_way(self, other: dict) -> bool:
+        """A new plan of a fish this one plans around (higher priority), moving on or arrived."""
+        me, them = self.fish.id, other["fish"]
+        return other["status"] in ("planned", "reached") and outranks(
+            self.fleet.priority(them), them, self.fleet.priority(me), me)
 
     def _check_conflict(self, other: dict) -> None:
         if other not in self.fleet.plans_to_respect(self.fish.id):
@@ -552,14 +562,17 @@ def _with_hold(item: MissionItem, hold_s: float) -> MissionItem:
 class Companion:
     """The daemon process: a Zenoh session, the fleet state, one agent per configured fish."""
 
-    def __init__(self, cfg: FleetConfig, use_bus: bool = True):
+    def __init__(self, cfg: FleetConfig, use_bus: bool = True, priorities: dict[int, int] | None = None):
+        """``priorities``: of the whole fleet, when ``cfg`` is a ``--fish`` selection of it."""
         self.cfg = cfg
         chart = load_map(cfg.chart) if cfg.chart else None
         if chart is not None and chart.shape != cfg.grid.shape:
             raise ConfigError(f"{cfg.source}: grid.chart: map is {chart.shape[0]} x {chart.shape[1]}, "
                               f"grid is {cfg.grid.rows} x {cfg.grid.cols}")
         plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # load the numba kernels now
-        self.fleet_state = FleetState({f.id: f.priority for f in cfg.fish}, cfg.companion.release_after_s)
+        if priorities is None:
+            priorities = {f.id: f.priority for f in cfg.fish}
+        self.fleet_state = FleetState(priorities, cfg.companion.release_after_s)
         self.session = None
         self.bus = None
         if use_bus:
@@ -637,9 +650,11 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger("companion.mavlink").setLevel(logging.WARNING)
     try:
         cfg = load_fleet(args.config)
+        # every process must rank every fish alike, not only the ones it serves
+        priorities = {f.id: f.priority for f in cfg.fish}
         if args.fish:
             cfg = cfg.select(args.fish)
-        comp = Companion(cfg)
+        comp = Companion(cfg, priorities=priorities)
     except (ConfigError, ValueError) as exc:
         print(f"shoal companion: {exc}", file=sys.stderr)
         return 2

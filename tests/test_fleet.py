@@ -110,3 +110,18 @@ def test_positions_exclude_the_asking_fish():
     fs.update_pose({"fish": 1, "row": 3, "col": 4})
     fs.update_pose({"fish": 2, "row": 5, "col": 6})
     assert fs.positions(exclude=1) == [(5, 6)]
+
+
+def test_a_companion_serving_some_fish_ranks_the_others_by_the_fleet_config(tmp_path):
+    from companion.config import load_fleet
+    from companion.daemon import Companion
+
+    (tmp_path / "fleet.toml").write_text(
+        '[grid]\nrows = 3\ncols = 3\ncell_m = 1.0\norigin = [33.8, -118.4]\ndepth_m = 2.0\n'
+        '[[fish]]\nid = 1\nconnection = "tcp:127.0.0.1:1"\ngoal = [2, 2]\npriority = 5\n'
+        '[[fish]]\nid = 2\nconnection = "tcp:127.0.0.1:2"\ngoal = [0, 0]\npriority = 1\n')
+    full = load_fleet(tmp_path / "fleet.toml")
+    comp = Companion(full.select([1]), use_bus=False, priorities={f.id: f.priority for f in full.fish})
+    assert (comp.fleet_state.priority(1), comp.fleet_state.priority(2)) == (5, 1)
+    alone = Companion(full.select([1]), use_bus=False)
+    assert alone.fleet_state.priority(2) == 2  # unknown fish: priority = id

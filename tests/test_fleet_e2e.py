@@ -273,9 +273,14 @@ class FleetRun:
 
     def wait_all_reached(self, timeout_s: float = ARRIVE_S) -> None:
         goals = self.goals
-        self.recorder.wait_until(
-            lambda r: all(r.latest().get(f, {}).get("status") == "reached" for f in goals), timeout_s,
-            "every fish reached its goal")
+        try:
+            self.recorder.wait_until(
+                lambda r: all(r.latest().get(f, {}).get("status") == "reached" for f in goals), timeout_s,
+                "every fish reached its goal")
+        except AssertionError as exc:
+            (self.tmp / "companion.log").write_text(self.output())
+            keep = [ln for ln in self.output().splitlines() if "replan" in ln or "holding" in ln or "obstacle" in ln]
+            raise AssertionError(f"{exc}\n(companion log in {self.tmp})\n" + "\n".join(keep[-60:])) from None
 
     def ground_truth(self) -> dict:
         """Stop the companions, then the emulator (it writes the summary at exit); the summary."""
