@@ -478,6 +478,8 @@ register(Benchmark("planner", "adaptive vs basic ACO vs A* on seeded random maps
 # the module docstring.
 # --------------------------------------------------------------------------
 
+import companion.bench_replan  # noqa: E402,F401  registers "replan" and "upload" (it imports register from here)
+
 
 # --------------------------------------------------------------------------
 # Report

@@ -1,0 +1,245 @@
+"""``shoal bench`` rows for the companion (SPEC section 8): obstacle -> new mission, and the 20-item upload.
+
+**Obstacle report -> new mission accepted.** Each episode starts the emulator
+(``python -m sitl`` at `SPEEDUP`) and the companion (``python -m companion``)
+as real processes on free loopback ports, on a 12 x 16 open water where an
+uncharted wall (column 9, rows 0..7) stands across the fish's straight route
+from (2, 1) to (2, 14). The sonar finds the wall piece by piece, so one
+episode gives several replans. From the companion's own log (wall-clock
+timestamps, 1 ms resolution) each sample is the time from the
+``sonar: obstacle cells added`` line that triggered a replan (the earliest
+one since the previous replan with a cell next to the cell the replan names)
+to the ``uploaded N items`` line of that replan (MISSION_ACK accepted). It
+includes the replan debounce (``replan_debounce_s``, 0.1 s by default), the
+planning and the upload; it excludes the time an OBSTACLE_DISTANCE waits in
+the link's queue before the agent's next tick (up to ``TICK_S`` = 50 ms) and
+the mission start that follows the upload.
+
+**20-item mission upload**: `companion.mavlink.bench_upload` (clean loopback and
+30 % loss each way), its figures reported by `upload_targets`.
+
+Registered into ``shoal bench`` when `companion.bench` imports this module.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import re
+import socket
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from companion.bench import SPEC_TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, register
+from companion.demo import READY_TIMEOUT_S, Child
+from companion.mavlink import bench_upload
+
+SPEEDUP = 8.0
+EPISODES, QUICK_EPISODES = 10, 3
+EPISODE_TIMEOUT_S = 60.0
+TARGET_P95_MS = 250.0
+GOAL = (2, 14)
+
+SCENARIO = """# written by companion.bench_replan
+[grid]
+rows = 12
+cols = 16
+cell_m = 1.0
+origin = [33.8103, -118.3939]
+depth_m = 2.0
+
+[[uncharted]]
+rects = [[0, 9, 7, 9]]
+
+[[fish]]
+id = 1
+start = [2, 1]
+heading_deg = 90.0
+
+[sim]
+ekf_origin_delay_s = 1.0
+"""
+
+FLEET = """# written by companion.bench_replan
+fleet = "bench-replan-{port}"
+[grid]
+rows = 12
+cols = 16
+cell_m = 1.0
+origin = [33.8103, -118.3939]
+depth_m = 2.0
+
+[zenoh]
+mode = "peer"
+listen = ["tcp/127.0.0.1:{zenoh_port}"]
+connect = []
+
+[[fish]]
+id = 1
+connection = "tcp:127.0.0.1:{port}"
+goal = [{goal_r}, {goal_c}]
+"""
+
+_LINE = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) \w+ fish 1: (.*)$")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One emulator + companion run: the latency samples (ms) and the emulator's verdict."""
+
+    samples_ms: tuple[float, ...]
+    unanswered: int  # obstacle replans with no accepted upload after them
+    arrived: bool
+    collisions: int
+
+
+def latencies(lines: list[str]) -> tuple[list[float], int]:
+    """(samples in ms, obstacle replans without an upload) from companion log lines.
+
+    >>> log = ["2026-01-01 00:00:00,000 INFO fish 1: sonar: obstacle cells added [[5, 9]]",
+    ...        "2026-01-01 00:00:00,050 INFO fish 1: sonar: obstacle cells added [[1, 9]]",
+    ...        "2026-01-01 00:00:00,120 INFO fish 1: replan: obstacle at [1, 8] near the path (from [2, 5])",
+    ...        "2026-01-01 00:00:00,131 INFO fish 1: uploaded 4 items in 3 ms (0 retries)"]
+    >>> latencies(log)
+    ([81.0], 0)
+    """
+    samples, unanswered = [], 0
+    adds: list[tuple[float, list]] = []
+    trigger: float | None = None
+    for line in lines:
+        m = _LINE.match(line)
+        if not m:
+            continue
+        t = _dt.datetime.strptime(m[1], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+        msg = m[2]
+        if msg.startswith("sonar: obstacle cells added "):
+            adds.append((t, json.loads(msg.split("added ", 1)[1])))
+        elif msg.startswith("replan: "):
+            unanswered += trigger is not None
+            trigger = None
+            hit = re.match(r"replan: obstacle at \[(\d+), (\d+)\]", msg)
+            if hit:
+                r, c = int(hit[1]), int(hit[2])
+                trigger = next((ta for ta, cells in adds
+                                if any(max(abs(r - a), abs(c - b)) <= 1 for a, b in cells)), None)
+            adds = []
+        elif msg.startswith("uploaded ") and trigger is not None:
+            samples.append(round((t - trigger) * 1000.0, 3))
+            trigger = None
+    return samples, unanswered + (trigger is not None)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_episode(workdir: Path) -> Episode:
+    """Emulator + companion on the wall scenario until the fish reports reached (or the timeout)."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    port = _free_port()
+    scenario, fleet, summary = workdir / "scenario.toml", workdir / "fleet.toml", workdir / "summary.json"
+    scenario.write_text(SCENARIO)
+    fleet.write_text(FLEET.format(port=port, zenoh_port=_free_port(), goal_r=GOAL[0], goal_c=GOAL[1]))
+    py = sys.executable
+    children: list[Child] = []
+    try:
+        sitl = Child("emulator", [py, "-m", "sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP),
+                                  "--base-port", str(port), "--summary", str(summary)], workdir / "sitl.log")
+        children.append(sitl)
+        sitl.wait_for("shoal-sitl ready", READY_TIMEOUT_S)
+        comp = Child("companion", [py, "-m", "companion", "--config", str(fleet)], workdir / "companion.log")
+        children.append(comp)
+        comp.wait_for("companion ready", READY_TIMEOUT_S)
+        _wait_reached(comp, EPISODE_TIMEOUT_S)
+    finally:
+        for c in reversed(children):
+            c.stop()
+    lines = (workdir / "companion.log").read_text(encoding="utf-8", errors="replace").splitlines()
+    samples, unanswered = latencies(lines)
+    truth = json.loads(summary.read_text()) if summary.exists() else {"collisions": -1, "fish": {}}
+    arrived = truth["fish"].get("1", {}).get("final_cell") == list(GOAL)
+    return Episode(tuple(samples), unanswered, arrived, truth["collisions"])
+
+
+def _wait_reached(comp: Child, timeout_s: float) -> None:
+    """Poll the companion's log for the arrival line, with a deadline (no error: the verdict is the summary)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and comp.popen.poll() is None:
+        if "fish 1: reached" in comp.log_path.read_text(encoding="utf-8", errors="replace"):
+            return
+        time.sleep(0.1)
+
+
+def _pct(values: list[float], q: float) -> float:
+    """Nearest-rank percentile."""
+    ordered = sorted(values)
+    return ordered[max(0, -(-round(q * len(ordered)) // 100) - 1)] if ordered else float("nan")
+
+
+def replan_work(opts: BenchOptions) -> int:
+    return QUICK_EPISODES if opts.quick else EPISODES
+
+
+def run_replan(opts: BenchOptions, progress: Progress) -> BenchOutput:
+    n = replan_work(opts)
+    episodes = []
+    with tempfile.TemporaryDirectory(prefix="shoal-bench-replan-") as tmp:
+        for i in range(n):
+            progress.step(f"obstacle -> mission: episode {i + 1}/{n}", n=0)
+            episodes.append(run_episode(Path(tmp) / f"episode{i}"))
+            progress.step()
+    samples = [s for e in episodes for s in e.samples_ms]
+    table = Table("replan_latency", "Obstacle report -> new mission accepted (loopback, emulator + companion)",
+                  ["episode", "samples", "min (ms)", "median (ms)", "max (ms)", "replans without upload",
+                   "fish arrived", "collisions"])
+    for i, e in enumerate(episodes, 1):
+        s = list(e.samples_ms)
+        table.rows.append([i, len(s), f"{min(s):.0f}" if s else "—", f"{statistics.median(s):.0f}" if s else "—",
+                           f"{max(s):.0f}" if s else "—", e.unanswered, "yes" if e.arrived else "NO", e.collisions])
+    p50, p95 = _pct(samples, 50), _pct(samples, 95)
+    table.notes += [
+        "Measured from the companion's log: the `sonar: obstacle cells added` line that triggered a replan to the "
+        "`uploaded N items` line (MISSION_ACK) of that replan; includes the 0.1 s replan debounce, planning and "
+        "upload; excludes up to 50 ms of queueing before the agent's tick and the mission start after the upload.",
+        f"Scenario: 12 x 16 open water, uncharted wall at column 9 rows 0..7 across the route (2, 1) -> (2, 14), "
+        f"emulator at speedup {SPEEDUP:g}; {len(episodes)} episodes, {len(samples)} samples: "
+        f"p50 {p50:.0f} ms, p95 {p95:.0f} ms.",
+    ]
+    unanswered = sum(e.unanswered for e in episodes)
+    what, target = SPEC_TARGETS[7]
+    measured = (f"p50 {p50:.0f} ms, p95 {p95:.0f} ms ({len(samples)} replans, {len(episodes)} episodes; "
+                f"sonar log line -> upload accepted, incl. 0.1 s debounce)")
+    passed = bool(samples) and p95 <= TARGET_P95_MS and unanswered == 0
+    return BenchOutput([table], [Target(what, target, measured, passed)])
+
+
+def upload_work(opts: BenchOptions) -> int:
+    return 2
+
+
+def run_upload(opts: BenchOptions, progress: Progress) -> BenchOutput:
+    runs, loss_runs = (20, 2) if opts.quick else (50, 10)
+    progress.step("20-item upload: clean and 30 % loss", n=0)
+    clean, lossy = bench_upload.run_bench(runs, loss_runs)
+    progress.step(n=2)
+    table = Table("mission_upload", "20-item mission upload (loopback, emulator)",
+                  ["link", "items", "accepted", "median (ms)", "p95 (ms)", "max (ms)", "resends / upload"])
+    for s in (clean, lossy):
+        table.rows.append([s.scenario, s.items, f"{s.completed}/{s.runs}", f"{s.median_ms:.1f}", f"{s.p95_ms:.1f}",
+                           f"{s.max_ms:.1f}", f"{s.mean_resends:.1f}"])
+    table.notes.append("`UploadResult.elapsed_s`: MISSION_COUNT sent -> MISSION_ACK received; "
+                       "one untimed warm-up upload per series (companion.mavlink.bench_upload).")
+    targets = [Target(*row) for row in bench_upload.upload_targets(clean, lossy)]
+    return BenchOutput([table], targets)
+
+
+register(Benchmark("replan", "obstacle report -> new mission accepted: emulator + companion, uncharted wall",
+                   replan_work, run_replan))
+register(Benchmark("upload", "20-item mission upload on loopback, clean and under 30 % loss",
+                   upload_work, run_upload))
