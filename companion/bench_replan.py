@@ -7,8 +7,9 @@ uncharted wall (column 9, rows 0..7) stands across the fish's straight route
 from (2, 1) to (2, 14). The sonar finds the wall piece by piece, so one
 episode gives several replans. From the companion's own log (wall-clock
 timestamps, 1 ms resolution) each sample is the time from the
-``sonar: obstacle cells added`` line that triggered a replan (the earliest
-one since the previous replan with a cell next to the cell the replan names)
+``sonar: obstacle cells added`` line that triggered a replan (see `_trigger`:
+the earliest one since the previous replan that holds the cell the replan
+names, else the earliest with a neighbour of it)
 to the ``uploaded N items`` line of that replan (MISSION_ACK accepted). It
 includes the replan debounce (``replan_debounce_s``, 0.1 s by default), the
 planning and the upload; it excludes the time an OBSTACLE_DISTANCE waits in
@@ -124,13 +125,31 @@ def latencies(lines: list[str]) -> tuple[list[float], int]:
             hit = re.match(r"replan: obstacle at \[(\d+), (\d+)\]", msg)
             if hit:
                 r, c = int(hit[1]), int(hit[2])
-                trigger = next((ta for ta, cells in adds
-                                if any(max(abs(r - a), abs(c - b)) <= 1 for a, b in cells)), None)
+                trigger = _trigger(adds, (r, c))
             adds = []
         elif msg.startswith("uploaded ") and trigger is not None:
             samples.append(round((t - trigger) * 1000.0, 3))
             trigger = None
     return samples, unanswered + (trigger is not None)
+
+
+def _trigger(adds: list[tuple[float, list]], cell: tuple[int, int]) -> float | None:
+    """When the sonar update that triggered a replan naming ``cell`` was logged.
+
+    The daemon names the first hit of the first trigger in the debounce window:
+    a track cell that is a newly blocked cell or, close ahead, next to one. So
+    the earliest update holding ``cell`` itself, else the earliest with a
+    neighbour of it (an earlier update next to it that did not trigger would
+    make this an overestimate).
+
+    >>> _trigger([(0.0, [[6, 9]]), (0.2, [[7, 9]])], (7, 9)), _trigger([(0.0, [[6, 9]])], (7, 8))
+    (0.2, 0.0)
+    """
+    exact = next((t for t, cells in adds if list(cell) in cells), None)
+    if exact is not None:
+        return exact
+    r, c = cell
+    return next((t for t, cells in adds if any(max(abs(r - a), abs(c - b)) <= 1 for a, b in cells)), None)
 
 
 def _free_port() -> int:
