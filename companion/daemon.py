@@ -328,6 +328,8 @@ class FishAgent:
 
     def _execute(self, result: PlanResult) -> None:
         waypoints = result.waypoints[1:]  # the fish is at the first one
+        if _hold_times(result.cells, result.times, result.waypoints[:1])[0] > 0:
+            waypoints = result.waypoints  # it must wait where it is: a waypoint there carries the hold
         holds = _hold_times(result.cells, result.times, waypoints)
         home = self.link.state.home
         items = waypoint_items([self.spec.cell_latlon(c) for c in waypoints], (home.lat, home.lon),
@@ -348,10 +350,22 @@ class FishAgent:
             self.request_replan("mission start failed", now=time.monotonic() + 1.0)
             return
         self.mission_last_seq = len(items) - 1
-        self.track, times = self._timed_track(result, self.link.fleet_time())
+        now = self.link.fleet_time()
+        self.track, times = self._timed_track(result, now)
+        # the route was timed from when planning began; the fish sets off only now, after the
+        # upload (seconds of fleet time at a speedup), so publish when it will really be where
+        late = now - times[0]
+        if late > 0:
+            times = [t + late for t in times]
         self.plan = self._plan_payload("planned", result, self.track, times)
         self._publish_plan()
         self._set_state(RUNNING, f"plan {self.seq}: {len(waypoints)} waypoints")
+        if late > 0:
+            for other in self.fleet.plans_to_respect(self.fish.id):
+                c = first_conflict(self.plan, other, self.cfg.companion.safety_margin_s)
+                if c is not None:
+                    self.request_replan(f"set off {late:.1f} s after planning: {c}")
+                    return
 
     def _start_mission(self) -> None:
         st = self.link.state
