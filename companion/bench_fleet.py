@@ -134,12 +134,19 @@ def _run(cfg, args, out: Path, fleet_path: Path, base: int, listen: str, childre
     t0 = time.monotonic()
     with zenoh.open(conf) as session:
         b = busmod.Bus(session, cfg.fleet, cfg.zenoh.fleet_key)
+        # plans published before the subscription reached the companion: at least the latest of each fish
+        heard = set()
+        for p in b.query_plans():
+            heard.add((p["fish"], p["seq"]))
+            plans.append(p)
+            latest[p["fish"]] = p
         while time.monotonic() - t0 < args.timeout:
             try:
                 msg = b.inbox.get(timeout=0.25)
             except queue.Empty:
                 msg = None
-            if msg is not None and msg.topic == "plan":
+            if msg is not None and msg.topic == "plan" and (msg.fish, msg.data["seq"]) not in heard:
+                heard.add((msg.fish, msg.data["seq"]))
                 plans.append(msg.data)
                 if msg.fish not in latest or msg.data["seq"] > latest[msg.fish]["seq"]:
                     latest[msg.fish] = msg.data
