@@ -18,7 +18,9 @@ Behaviour copied from ArduSub SITL (SPEC 4):
 * in AUTO and armed the fish follows the straight segments between waypoints;
   disarming ends the mission run (the fish stops; enter AUTO or send
   MAV_CMD_MISSION_START to resume from the current item); at the last item it
-  holds position (event ``mission_complete``);
+  holds position (event ``mission_complete``); a MAV_CMD_NAV_WAYPOINT with a
+  hold time (param1, seconds) keeps the fish at that waypoint for that long
+  after MISSION_ITEM_REACHED, as ArduSub does (the companion plans waits so);
 * a new mission accepted while swimming one restarts the run at item 1, so a
   companion that replans mid-mission need not restart it by hand;
 * every other mode holds position.
@@ -139,6 +141,7 @@ class Vehicle:
         self.sonar = cfg.sonar
         self.acceptance_m = scenario.mission.acceptance_radius_m
         self.origin_ne = (north, east)
+        self.hold_until_s: float | None = None  # sim time at which a waypoint hold (param1) ends
         self.distance_m = 0.0
         self.items_reached = 0
         area = Area.of_grid(self.grid, WAYPOINT_MARGIN_CELLS * self.grid.cell_m)
@@ -214,6 +217,12 @@ class Vehicle:
             self.send(home)
 
     def _swim(self, dt: float) -> None:
+        if self.hold_until_s is not None:  # NAV_WAYPOINT param1: hold at the reached waypoint
+            self.pose.speed_mps = self.pose.yaw_rate_dps = 0.0
+            if self.t_s >= self.hold_until_s:
+                self.hold_until_s = None
+                self._advance()
+            return
         item = self._current_item()
         if item is None:
             return
@@ -249,7 +258,10 @@ class Vehicle:
         self.statustext(f"Reached command #{item.seq}")
         self.event("item_reached", seq=item.seq, cell=list(self.cell))
         self.origin_ne = target
-        self._advance()
+        if item.command == M.MAV_CMD_NAV_WAYPOINT and item.param1 > 0:
+            self.hold_until_s = self.t_s + item.param1
+        else:
+            self._advance()
 
     def _advance(self) -> None:
         self.mission.current_seq += 1
@@ -287,6 +299,7 @@ class Vehicle:
         return M.MAV_RESULT_ACCEPTED
 
     def _run_from(self, seq: int) -> None:
+        self.hold_until_s = None
         self.mission.current_seq = seq
         self.run = MissionRun.ACTIVE
         self.origin_ne = (self.pose.north_m, self.pose.east_m)

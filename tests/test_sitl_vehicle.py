@@ -286,3 +286,27 @@ def test_do_change_speed_items_apply_on_the_way_and_a_trailing_one_completes_onc
     run(world, 10.0)
     assert v.run is MissionRun.COMPLETE and v.cruise_mps == 0.6
     assert [e["event"] for e in world.events] == ["item_reached", "mission_complete"]
+
+
+def test_a_waypoint_hold_time_keeps_the_fish_there_before_the_next_item(tmp_path):
+    world = make_world(tmp_path, ONE_FISH)
+    v = world.vehicles[1]
+    run(world, 1.0)
+    items = [(0.0, 0.0, 0.0), (*v.grid.cell_latlon((1, 3)), 4.0), (*v.grid.cell_latlon((1, 5)), 0.0)]
+    handle_message(v, LINK, stamp(M.MAVLink_mission_count_message(v.id, 1, len(items), 0)), 0.0)
+    for seq, (lat, lon, hold_s) in enumerate(items):
+        msg = M.MAVLink_mission_item_int_message(v.id, 1, seq, 6, 16, 0, 1, hold_s, 0, 0, 0,
+                                                 round(lat * 1e7), round(lon * 1e7), -2.0, 0)
+        handle_message(v, LINK, stamp(msg), 0.0)
+    command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    command(v, M.MAV_CMD_MISSION_START)
+    reached_at = {}
+    for _ in range(300):  # 15 s
+        for r in run(world, 0.05):
+            if r.msg.get_type() == "MISSION_ITEM_REACHED":
+                reached_at[r.msg.seq] = (v.t_s, v.cell)
+        if 1 in reached_at and 2 not in reached_at and reached_at[1][0] < v.t_s < reached_at[1][0] + 4.0:
+            assert v.cell == (1, 3) and v.pose.speed_mps == 0.0  # holding at item 1
+    assert reached_at[1][1] == (1, 3) and reached_at[2][1] == (1, 5)
+    # 2 m at 0.8 m/s after a 4 s hold: item 2 no earlier than 4 + 2 / 0.8 s after item 1
+    assert reached_at[2][0] - reached_at[1][0] >= 4.0 + (2.0 - 0.5) / 0.8
