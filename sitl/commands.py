@@ -10,6 +10,7 @@ ignored, as ArduPilot does.
 from __future__ import annotations
 
 import logging
+import math
 
 from companion.mavlink import AUTOPILOT_COMPONENT, mavlink
 from sitl.vehicle import Vehicle
@@ -66,10 +67,38 @@ def _command(v: Vehicle, link: int, msg, params: tuple) -> None:
         log.debug("fish %d: unsupported command %d", v.id, msg.command)
         _ack(v, link, msg, msg.command, M.MAV_RESULT_UNSUPPORTED)
         return
+    if not _params_ok(msg.command, params):
+        log.info("fish %d: %d denied: parameters %s out of range", v.id, msg.command, params)
+        _ack(v, link, msg, msg.command, M.MAV_RESULT_DENIED)
+        return
     result, then_send = run(v, params)
     _ack(v, link, msg, msg.command, result)
     if then_send is not None:
         v.send(then_send, link)
+
+
+_PARAMS_USED = {  # command -> indices of the parameters it reads (the others may be anything, NaN included)
+    M.MAV_CMD_COMPONENT_ARM_DISARM: (0,),
+    M.MAV_CMD_DO_SET_MODE: (0, 1),
+    M.MAV_CMD_MISSION_START: (0,),
+    M.MAV_CMD_DO_SET_MISSION_CURRENT: (0,),
+    M.MAV_CMD_DO_CHANGE_SPEED: (1,),
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: (0, 1),
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: (0,),
+    M.MAV_CMD_REQUEST_MESSAGE: (0,),
+}
+MAX_PARAM = 2.0**31  # no parameter read here is an id, mode, speed or interval (us) beyond int32
+
+
+def _params_ok(command: int, params: tuple) -> bool:
+    """Whether the parameters a command reads are finite and fit an int32 (ids, modes, speeds, intervals).
+
+    >>> _params_ok(M.MAV_CMD_DO_CHANGE_SPEED, (float("nan"), 1.0, 0, 0, 0, 0, 0))
+    True
+    >>> _params_ok(M.MAV_CMD_DO_CHANGE_SPEED, (0, float("inf"), 0, 0, 0, 0, 0))
+    False
+    """
+    return all(math.isfinite(params[i]) and abs(params[i]) < MAX_PARAM for i in _PARAMS_USED.get(command, ()))
 
 
 def _cmd_arm(v: Vehicle, p: tuple):
@@ -105,6 +134,8 @@ def _cmd_set_interval(v: Vehicle, p: tuple):
 
 def _cmd_get_interval(v: Vehicle, p: tuple):
     msg_id = int(p[0])
+    if not 0 <= msg_id <= 0xFFFF:  # MESSAGE_INTERVAL.message_id is a uint16
+        return M.MAV_RESULT_DENIED, None
     return M.MAV_RESULT_ACCEPTED, M.MAVLink_message_interval_message(msg_id, v.streams.interval_us(msg_id))
 
 

@@ -17,6 +17,11 @@ unsigned (or wrongly signed) commands, mode changes, parameter writes and
 mission uploads; other unsigned messages (heartbeats, requests for telemetry,
 downloads) are still read.
 
+Bad input: each client counts what it sent (messages, bad data, unknown
+message ids, refused signatures, messages whose handling failed); the counts
+are logged when the client goes (a WARNING if anything was rejected), and the
+first refused signature of a client is logged at once.
+
 Link faults (``[link]``): each message, in either direction and to each client,
 is dropped with probability ``loss`` (seeded per fish); ``latency_ms`` delays
 both directions (wall clock); a fish inside a ``silent`` window (sim time) sends
@@ -98,6 +103,7 @@ class Client:
     outbuf: bytearray = field(default_factory=bytearray)
 
     def __post_init__(self):
+        self.counts: collections.Counter = collections.Counter()
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.encoder = mavlink.MAVLink(_Sink(self.outbuf), srcSystem=self.fish_id, srcComponent=AUTOPILOT_COMPONENT)
@@ -113,9 +119,36 @@ class Client:
         self.encoder.signing.timestamp = int((time.time() - SIGNING_EPOCH_S) * 100_000)
 
     def parse(self, data: bytes) -> list:
-        """The valid messages in ``data``; bad bytes are skipped."""
-        msgs = self.parser.parse_buffer(data) or []
-        return [m for m in msgs if m.get_type() != "BAD_DATA"]
+        """The valid messages in ``data``; bad bytes and refused signatures are skipped and counted."""
+        good = []
+        for m in self.parser.parse_buffer(data) or []:
+            kind = m.get_type()
+            if kind == "BAD_DATA":
+                refused = m.reason == "Invalid signature"
+                self.counts["refused_signature" if refused else "bad_data"] += 1
+                if refused and self.counts["refused_signature"] == 1:
+                    log.warning("fish %d: client %d: refused an unsigned or wrongly signed message (id %d)",
+                                self.fish_id, self.id, _msg_id(m.data))
+            elif kind.startswith("UNKNOWN"):
+                self.counts["unknown_id"] += 1
+            else:
+                self.counts["messages"] += 1
+                good.append(m)
+        return good
+
+    def report(self) -> str:
+        """The counts for the log: ``123 messages, 4 bad data, ...``."""
+        names = ("messages", "bad_data", "unknown_id", "refused_signature", "handler_errors")
+        return ", ".join(f"{self.counts[n]} {n.replace('_', ' ')}" for n in names)
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.counts[n] for n in ("bad_data", "unknown_id", "refused_signature", "handler_errors"))
+
+
+def _msg_id(frame) -> int:
+    """The message id in a raw MAVLink 2 frame (-1 if too short to tell)."""
+    return frame[7] | frame[8] << 8 | frame[9] << 16 if len(frame) >= 10 and frame[0] == 0xFD else -1
 
 
 class FishPort:
@@ -149,7 +182,13 @@ class FishPort:
         """Hand the vehicle every inbound message whose latency has passed."""
         while self.inbound and self.inbound[0][0] <= now:
             _, client_id, msg = self.inbound.popleft()
-            handle_message(self.vehicle, client_id, msg, now)
+            try:
+                handle_message(self.vehicle, client_id, msg, now)
+            except Exception:  # noqa: BLE001 - one bad message must not end every fish's emulation; logged
+                client = self.clients.get(client_id)
+                if client is not None:
+                    client.counts["handler_errors"] += 1
+                log.exception("fish %d: error handling %s from client %d", self.vehicle.id, msg.get_type(), client_id)
 
     def collect(self, sim_t: float, now: float) -> None:
         """Move the vehicle's outbox into the delayed outbound queue (nothing while silent)."""
@@ -288,7 +327,8 @@ class Server:
         self.selector.modify(client.sock, events, (port, client))
 
     def _drop_client(self, port: FishPort, client: Client, why: str) -> None:
-        log.info("fish %d: client %d %s", port.vehicle.id, client.id, why)
+        level = logging.WARNING if client.rejected else logging.INFO
+        log.log(level, "fish %d: client %d %s (%s)", port.vehicle.id, client.id, why, client.report())
         port.clients.pop(client.id, None)
         self.selector.unregister(client.sock)
         client.sock.close()

@@ -5,6 +5,8 @@
 
 * receives every message (``select`` then ``recv_msg`` until empty), drops and
   counts garbage (pymavlink ``BAD_DATA``) and messages from other system ids;
+  refuses (and counts as ``bad_values``) positions off the globe and NaN
+  attitudes or local positions, so the state keeps the last good values;
 * keeps a `VehicleState` snapshot: heartbeat, global and local position,
   heading, home, mission progress, the fleet clock (SYSTEM_TIME);
 * sends the companion's own HEARTBEAT at 1 Hz (MAV_TYPE_ONBOARD_CONTROLLER,
@@ -127,6 +129,15 @@ class CommandRejected(LinkError):
         self.fish = fish
         self.what = what
         self.result = result
+
+
+def _on_globe(lat_e7: int, lon_e7: int) -> bool:
+    """Whether a latitude/longitude in 1e-7 degrees can exist.
+
+    >>> _on_globe(338103000, -1183939000), _on_globe(910000000, 0)
+    (True, False)
+    """
+    return -900_000_000 <= lat_e7 <= 900_000_000 and -1_800_000_000 <= lon_e7 <= 1_800_000_000
 
 
 def mav_result_name(code: int) -> str:
@@ -351,6 +362,7 @@ class LinkCounters:
     received: int = 0
     bad_data: int = 0
     foreign_system: int = 0
+    bad_values: int = 0  # messages from the vehicle refused for NaN or impossible values (position off the globe)
     obstacles_dropped: int = 0
     io_errors: int = 0
     handler_errors: int = 0
@@ -637,13 +649,23 @@ class VehicleLink:
             raise LinkError(f"{self.name}: MISSION_CURRENT did not become {seq} within {timeout_s} s")
 
     def close(self) -> None:
-        """Stop the reader thread and close the connection (idempotent)."""
+        """Stop the reader thread and close the connection (idempotent).
+
+        Also safe when the vehicle went away first: pymavlink's TCP connection
+        then holds no socket (``port`` None) and its own ``close`` would raise.
+        """
         if self._closing.is_set():
             return
         self._closing.set()
         self._thread.join(timeout=5.0)
         with self._io_lock:
-            self._conn.close()
+            if isinstance(self._conn, mavutil.mavtcp) and self._conn.port is None:
+                log.debug("%s: closed (the vehicle had already dropped the connection)", self.name)
+            else:
+                try:
+                    self._conn.close()
+                except OSError as exc:
+                    log.debug("%s: closing %s: %s", self.name, self.connection, exc)
         with self._changed:
             self._changed.notify_all()
 
@@ -818,20 +840,37 @@ class VehicleLink:
         )  # fmt: skip
         self._update(heartbeat=hb)
 
+    def _refuse(self, msg, why: str) -> None:
+        """Count (and log at debug level) a message whose values cannot be true; the state keeps the last good one."""
+        self.counters.bad_values += 1
+        log.debug("%s: %s refused: %s", self.name, msg.get_type(), why)
+
     def _on_global_position(self, msg, now: float) -> None:
         if msg.lat == 0 and msg.lon == 0:
             return  # no fix yet
+        if not _on_globe(msg.lat, msg.lon):
+            self._refuse(msg, f"lat/lon {msg.lat}/{msg.lon} (1e-7 deg) off the globe")
+            return
         pos = GlobalPosition.from_msg(msg, now)
         heading = self._state.heading_deg if self._state.heading_deg is not None else pos.heading_deg
         self._update(position=pos, heading_deg=heading)
 
     def _on_local_position(self, msg, now: float) -> None:
+        if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
+            self._refuse(msg, f"x/y/z {msg.x}/{msg.y}/{msg.z} not finite")
+            return
         self._update(local=LocalPosition(now, msg.x, msg.y, msg.z))
 
     def _on_attitude(self, msg, now: float) -> None:
+        if not math.isfinite(msg.yaw) or abs(msg.yaw) > 4 * math.pi:
+            self._refuse(msg, f"yaw {msg.yaw} rad")
+            return
         self._update(heading_deg=math.degrees(msg.yaw) % 360.0)
 
     def _on_home(self, msg, now: float) -> None:
+        if not _on_globe(msg.latitude, msg.longitude):
+            self._refuse(msg, f"lat/lon {msg.latitude}/{msg.longitude} (1e-7 deg) off the globe")
+            return
         self._requests.home_wanted = False
         self._update(home=Home(now, msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0))
 
