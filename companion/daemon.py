@@ -17,6 +17,7 @@ LOST while the vehicle is silent (resynchronises when it is back).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import queue
@@ -31,7 +32,7 @@ import numpy as np
 from companion import bus as busmod
 from companion.config import ConfigError, FishConfig, FleetConfig, load_fleet
 from companion.fleet import FleetState, first_conflict, outranks, reservations_for
-from companion.grid import Cell, load_map, path_length
+from companion.grid import Cell, load_map, path_length, ray_cells
 from companion.mavlink import MODE_AUTO, MODE_POSHOLD
 from companion.mavlink.link import CommandRejected, LinkError, VehicleLink
 from companion.mavlink.mission import MissionItem, waypoint_items
@@ -45,6 +46,7 @@ TICK_S = 0.05
 POSE_PERIOD_S = 0.5
 REACHED_RADIUS_CELLS = 0.5
 CLOSE_AHEAD_CELLS = 6
+AGENT_RESTART_S = 2.0
 RECENT_OBSTACLE_S = 10.0  # fleet-clock seconds a newly seen obstacle keeps a one-cell berth
 MODE_RETRY_S = 60.0
 
@@ -90,14 +92,18 @@ class FishAgent:
     # ---- the loop ----------------------------------------------------------
 
     def run(self, stop: threading.Event) -> None:
-        try:
-            if self._connect(stop):
-                self._loop(stop)
-        except Exception:  # the agent of one fish must not take the others down
-            self.log.exception("agent failed")
-        finally:
-            if self.link is not None:
-                self.link.close()
+        """Serve the fish until ``stop``; a failure is logged and the agent starts over on a new link."""
+        while not stop.is_set():
+            try:
+                if self._connect(stop):
+                    self._loop(stop)
+            except Exception:  # the agent of one fish must not take the others down
+                self.log.exception("agent failed; restarting it in %.0f s", AGENT_RESTART_S)
+                stop.wait(AGENT_RESTART_S)
+            finally:
+                if self.link is not None:
+                    self.link.close()
+                    self.link = None
 
     def _connect(self, stop: threading.Event) -> bool:
         """Open the link and wait for heartbeat, a valid position, home and the fleet clock."""
@@ -114,8 +120,8 @@ class FishAgent:
         self._set_state(WAITING_POSITION, "waiting for a valid position and home")
         if not self._wait(stop, self.link.wait_position):
             return False
-        while self.link.fleet_time() is None:
-            if stop.wait(0.1):
+        while self.link.fleet_time() is None or self.link.state.position is None:
+            if stop.wait(0.1):  # a valid LOCAL_POSITION_NED may come before GLOBAL_POSITION_INT
                 return False
         self.log.info("position valid at cell %s", list(self.cell()))
         return True
@@ -276,10 +282,18 @@ class FishAgent:
             self.log.error("fish is off the grid at %s: cannot plan", list(start))
             return None
         t0 = self.link.fleet_time()
-        res = reservations_for(self.fleet.plans_to_respect(self.fish.id), t0, self.sec_per_cell,
-                               self.cfg.companion.safety_margin_s, wait_s=self.sec_per_cell)
+        fleet = reservations_for(self.fleet.plans_to_respect(self.fish.id), t0, self.sec_per_cell,
+                                 self.cfg.companion.safety_margin_s, wait_s=self.sec_per_cell)
+        moving = tuple(iv for iv in self.world.predicted_reservations(t0) if iv[0] != start)
+        for (r, c), (vr, vc) in self.world.moving_obstacles(t0):
+            self.log.info("moving obstacle near [%d, %d] at (%.2f, %.2f) cells/s: reserving its path", r, c, vr, vc)
+        with_moving = dataclasses.replace(fleet, intervals=fleet.intervals + moving)
+        # most careful first: moving obstacles' predicted paths and a berth round new obstacles;
+        # each fallback drops one precaution rather than hold the fish
+        attempts = [(self.world.planning_grid(t0, RECENT_OBSTACLE_S), with_moving),
+                    (self.world.blocked.copy(), with_moving), (self.world.blocked.copy(), fleet)]
         result = None
-        for grid in (self.world.planning_grid(t0, RECENT_OBSTACLE_S), self.world.blocked.copy()):
+        for grid, res in attempts:
             grid[start] = False  # the fish is here, whatever the evidence says
             grid[self.goal] = self.world.blocked[self.goal]
             try:
@@ -327,9 +341,14 @@ class FishAgent:
         return cells, times
 
     def _execute(self, result: PlanResult) -> None:
-        waypoints = result.waypoints[1:]  # the fish is at the first one
+        waypoints = result.waypoints[1:]  # the fish is in the first one
+        n, e = self.spec.latlon_to_ne(self.link.state.position.lat, self.link.state.position.lon)
         if _hold_times(result.cells, result.times, result.waypoints[:1])[0] > 0:
             waypoints = result.waypoints  # it must wait where it is: a waypoint there carries the hold
+        elif not _clear_line(self.world.blocked, self.spec.ne_to_rc(n, e), waypoints[0]):
+            # the plan's first segment starts at the cell centre; from where the fish really is,
+            # the straight line to the next waypoint would touch a blocked cell
+            waypoints = result.waypoints
         holds = _hold_times(result.cells, result.times, waypoints)
         home = self.link.state.home
         items = waypoint_items([self.spec.cell_latlon(c) for c in waypoints], (home.lat, home.lon),
@@ -343,6 +362,11 @@ class FishAgent:
             return
         self.log.info("uploaded %d items in %.0f ms (%d retries)", len(items), upload.elapsed_s * 1e3,
                       upload.retries)
+        pos = self.link.state.position
+        if not _clear_line(self.world.blocked, self.spec.ne_to_rc(*self.spec.latlon_to_ne(pos.lat, pos.lon)),
+                           waypoints[0]):
+            # the fish swam on during the upload and the new first segment is no longer clear from there
+            self.request_replan("moved during the upload", now=time.monotonic())
         try:
             self._start_mission()
         except LinkError as exc:  # CommandRejected and CommandTimeout too
@@ -543,6 +567,22 @@ def _drain(q: queue.Queue, limit: int = 500) -> list:
         except queue.Empty:
             break
     return out
+
+
+def _clear_line(grid: np.ndarray, rc: tuple[float, float], cell: Cell, halfwidth: float = 0.25) -> bool:
+    """Whether a band of ``halfwidth`` cells around the segment from point ``rc`` to a cell centre is free."""
+    tr, tc = cell[0] + 0.5, cell[1] + 0.5
+    length = math.hypot(tr - rc[0], tc - rc[1])
+    if length < 1e-9:
+        return True
+    bearing = math.atan2(tc - rc[1], -(tr - rc[0]))
+    pr, pc = (tc - rc[1]) / length * halfwidth, (tr - rc[0]) / length * halfwidth  # perpendicular offset
+    rows, cols = grid.shape
+    for side in (-1.0, 0.0, 1.0):
+        for (r, c), _ in ray_cells(rc[0] + side * pr, rc[1] - side * pc, bearing, length):
+            if not (0 <= r < rows and 0 <= c < cols) or grid[r, c]:
+                return False
+    return True
 
 
 def _distance_to_track(rc: tuple[float, float], track: list[Cell]) -> float:

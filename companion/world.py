@@ -19,6 +19,7 @@ north), ``distances`` in cm, ``max_distance + 1`` = nothing within range
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,9 @@ LOGODDS_MIN, LOGODDS_MAX = -2.0, 3.0
 UINT16_MAX = 65535
 MAX_SECTORS = 72
 EXPLAIN_RADIUS_CELLS = 0.3
+CHANGE_MEMORY = 512  # blocked/cleared transitions kept for motion estimates
+MOVING_WINDOW_S = 6.0  # fleet-clock seconds of transitions a motion estimate uses
+PREDICT_HORIZON_S = 15.0  # how far ahead a moving obstacle's path is reserved
 
 
 class BadScan(ValueError):
@@ -108,6 +112,7 @@ class WorldView:
         self.logodds = np.zeros(spec.shape)
         self._blocked = self.chart.copy()
         self.seen_at: dict[Cell, float] = {}  # uncharted cell -> when it last became blocked
+        self.changes: deque[tuple[float, Cell, bool]] = deque(maxlen=CHANGE_MEMORY)  # (t, cell, blocked)
 
     @property
     def blocked(self) -> np.ndarray:
@@ -127,6 +132,54 @@ class WorldView:
             if now - t <= recent_s and self._blocked[r, c]:
                 grid[max(r - 1, 0):min(r + 2, rows), max(c - 1, 0):min(c + 2, cols)] = True
         return grid
+
+    def moving_obstacles(self, now: float, window_s: float = MOVING_WINDOW_S) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+        """Obstacles that move: ``((row, col), (v_row, v_col))`` in cells and cells per second.
+
+        A group of uncharted cells (each within two cells of another) that became
+        blocked at different times within ``window_s``, and among which a cell
+        became free again, is one obstacle moving: a wall found bit by bit as the
+        fish swims past is never seen to clear. Its velocity is the least-squares
+        slope of its cells' onset times; its position the latest onset.
+        """
+        recent = [(t, c, b) for t, c, b in self.changes if now - t <= window_s]
+        groups: list[list[tuple[float, Cell, bool]]] = []
+        for ev in recent:
+            near = [g for g in groups if any(max(abs(ev[1][0] - o[1][0]), abs(ev[1][1] - o[1][1])) <= 2 for o in g)]
+            merged = [ev] + [e for g in near for e in g]
+            groups = [g for g in groups if g not in near] + [merged]
+        out = []
+        for g in groups:
+            onsets = sorted((t, c) for t, c, b in g if b)
+            if not any(not b for _, _, b in g) or len({c for _, c in onsets}) < 2:
+                continue
+            ts = np.array([t for t, _ in onsets])
+            if ts[-1] - ts[0] < 0.5:
+                continue
+            rc = np.array([c for _, c in onsets], float) + 0.5
+            v = np.polyfit(ts - ts[-1], rc, 1)[0]
+            if 0.05 <= math.hypot(*v) <= 5.0:
+                out.append(((float(rc[-1][0]), float(rc[-1][1])), (float(v[0]), float(v[1]))))
+        return out
+
+    def predicted_reservations(self, now: float, horizon_s: float = PREDICT_HORIZON_S) -> list[tuple[Cell, float, float]]:
+        """Where the moving obstacles will be: (cell, t_from, t_to) with a one-cell berth, for space-time planning."""
+        out = []
+        for (r, c), (vr, vc) in self.moving_obstacles(now):
+            speed = math.hypot(vr, vc)
+            dt = 0.5 / speed  # half a cell per step
+            dwell = 1.0 / speed
+            t = 0.0
+            while t <= horizon_s:
+                pr, pc = r + vr * t, c + vc * t
+                cell = (math.floor(pr), math.floor(pc))
+                if not self.spec.contains(cell) and not self.spec.contains((math.floor(r), math.floor(c))):
+                    break
+                for dr in (-1, 0, 1):
+                    for dc in (-1, 0, 1):
+                        out.append(((cell[0] + dr, cell[1] + dc), now + t - dwell, now + t + dwell))
+                t += dt
+        return out
 
     def sonar_blocked(self) -> set[Cell]:
         """Cells blocked by evidence that the chart does not have."""
@@ -192,6 +245,7 @@ class WorldView:
             if blocked != before:
                 self._blocked[r, c] = blocked
                 (change.blocked if blocked else change.cleared).add(cell)
+                self.changes.append((now, cell, bool(blocked)))
                 if blocked:
                     self.seen_at[cell] = now
         return change

@@ -138,3 +138,43 @@ def test_planning_grid_clips_at_the_edge_and_leaves_the_chart_alone():
     world.add_reported([[0, 4]], now=0.0)
     assert np.argwhere(world.planning_grid(now=1.0, recent_s=10.0)).tolist() == [
         [0, 3], [0, 4], [1, 3], [1, 4], [4, 0]]
+
+
+def _shuttle_world():
+    """A 1-cell obstacle stepping east along row 5 one cell per second, seen by returns at each step."""
+    from companion.grid import GridSpec
+    from companion.world import WorldView
+
+    w = WorldView(GridSpec(10, 10, 1.0, 33.0, -118.0))
+    for t, col in enumerate(range(2, 6)):
+        w.add_reported([(5, col)], now=float(t))
+        if col > 2:
+            w._apply({(5, col - 1): -10.0}, set(), float(t))  # the cell it left is seen free
+    return w
+
+
+def test_a_cell_that_steps_along_and_leaves_free_cells_behind_is_a_moving_obstacle():
+    ((r, c), (vr, vc)), = _shuttle_world().moving_obstacles(now=3.0)
+    assert (r, c) == (5.5, 5.5)
+    assert abs(vr) < 1e-9 and abs(vc - 1.0) < 1e-9  # one cell per second, east
+
+
+def test_its_predicted_path_is_reserved_ahead_with_a_berth():
+    res = _shuttle_world().predicted_reservations(now=3.0, horizon_s=2.0)
+
+    def held(cell, t):
+        return any(c == cell and lo <= t <= hi for c, lo, hi in res)
+
+    # one second ahead it is in (5, 6): that cell and its neighbours are held at t = 4
+    assert held((5, 6), 4.0) and held((4, 7), 4.0) and held((6, 5), 4.0)
+    assert not held((5, 2), 4.0) and not held((5, 6), 6.5)  # behind it, and past the horizon
+
+
+def test_a_wall_found_bit_by_bit_is_not_moving():
+    from companion.grid import GridSpec
+    from companion.world import WorldView
+
+    w = WorldView(GridSpec(10, 10, 1.0, 33.0, -118.0))
+    for t, row in enumerate(range(1, 6)):
+        w.add_reported([(row, 4)], now=float(t))  # never seen to clear
+    assert w.moving_obstacles(now=4.0) == []

@@ -20,6 +20,9 @@ Notation of the paper (symbols as printed):
   ACO is this same code with the adaptive rule off (constant rho, no elitist
   deposit); both return the best solution found.
 
+The kernels release the GIL (``nogil``): a companion planning for one fish
+keeps its MAVLink links and the other fish's threads running meanwhile.
+
 Dead ends: an ant whose allowed set is empty steps back to the previous cell of
 its path (the dead cell stays on its tabu list), so every walk ends at the goal
 or back at the start, in at most twice the number of cells; an ant that fails
@@ -45,7 +48,7 @@ from companion.planner.astar import step_ok
 SQRT2 = math.sqrt(2.0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def interval_free(res_ptr, res_lo, res_hi, cell, t_a, t_b):
     """Whether no reservation of ``cell`` overlaps [t_a, t_b] (CSR lists of intervals per cell)."""
     for i in range(res_ptr[cell], res_ptr[cell + 1]):
@@ -54,7 +57,7 @@ def interval_free(res_ptr, res_lo, res_hi, cell, t_a, t_b):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _ant_walk(
     nbr, cols, move_len, start, goal, eta_b, tau, alpha,
     visited, stamp, path, times, weights, res_ptr, res_lo, res_hi, t0, spc, wait_s, max_waits,
@@ -127,7 +130,7 @@ def _ant_walk(
     return n, cost
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def neighbour_table(blocked, move_arr):
     """nbr[i, k]: the flat cell reached from cell i by move k, or -1 where that step is illegal."""
     rows, cols = blocked.shape
@@ -142,21 +145,21 @@ def neighbour_table(blocked, move_arr):
     return nbr
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _step_len(a, b, cols):
     if (a // cols != b // cols) and (a % cols != b % cols):
         return 1.4142135623730951
     return 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _move_index(a, b, cols, move_lookup):
     dr = b // cols - a // cols
     dc = b % cols - a % cols
     return move_lookup[(dr + 1) * 3 + (dc + 1)]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _deposit(tau, path, n, amount, cols, move_lookup):
     """dtau_ij = amount on every edge (i, j) of the path (waits deposit nothing)."""
     for s in range(n - 1):
@@ -166,7 +169,7 @@ def _deposit(tau, path, n, amount, cols, move_lookup):
             tau[a, _move_index(a, b, cols, move_lookup)] += amount
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def colony(
     blocked, move_arr, start, goal, eta_b, ants, iterations, alpha,
     rho0, rho_min, q, stall, adaptive, tau0, seed,

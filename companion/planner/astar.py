@@ -21,7 +21,7 @@ from companion.grid import as_grid, check_cell, moves
 INF = math.inf
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heap_push(heap_key, heap_val, size, key, val):
     i = size
     heap_key[i] = key
@@ -36,7 +36,7 @@ def _heap_push(heap_key, heap_val, size, key, val):
     return size + 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heap_pop(heap_key, heap_val, size):
     key = heap_key[0]
     val = heap_val[0]
@@ -59,7 +59,7 @@ def _heap_pop(heap_key, heap_val, size):
     return key, val, size
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def step_ok(blocked, rows, cols, r, c, dr, dc):
     """Whether the step (r, c) -> (r + dr, c + dc) is legal: on the grid, free, no corner cut."""
     nr = r + dr
@@ -72,7 +72,7 @@ def step_ok(blocked, rows, cols, r, c, dr, dc):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _search(blocked, move_arr, source, target, use_octile):
     """Dijkstra from ``source`` (A* towards ``target`` when ``use_octile``); target -1 = whole grid.
 
