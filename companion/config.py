@@ -307,6 +307,8 @@ def load_fleet(path) -> FleetConfig:
         raise t.error("fleet", f"must be a non-empty name without '/', '*', '?', '$', '#' or spaces, got {fleet!r}")
     grid = parse_grid(t)
     chart = t.table("grid").path("chart", None)
+    if chart is not None:
+        _check_chart(t.table("grid"), chart, grid)
     fish = _parse_fish(t, grid)
     return FleetConfig(
         source=t.source,
@@ -418,3 +420,15 @@ def read_key(t: Table, key: str, exact_len: int | None = None, min_len: int = 1)
     if len(value) < min_len:
         raise t.error(where, f"key must be at least {min_len} bytes, got {len(value)}")
     return value
+
+
+def _check_chart(g: Table, chart: Path, grid: GridSpec) -> None:
+    """The chart must be a readable map of exactly the grid's size."""
+    from companion.grid import MapFormatError, load_map
+
+    try:
+        shape = load_map(chart).shape
+    except MapFormatError as exc:
+        raise g.error("chart", str(exc)) from None
+    if shape != grid.shape:
+        raise g.error("chart", f"map {str(chart)!r} is {shape[0]} x {shape[1]}, the grid is {grid.rows} x {grid.cols}")

@@ -47,6 +47,9 @@ POSE_PERIOD_S = 0.5
 REACHED_RADIUS_CELLS = 0.5
 CLOSE_AHEAD_CELLS = 6
 AGENT_RESTART_S = 2.0
+# Published tracks cover a band this wide either side of each segment: a fish tracks its line to
+# about 0.15 cells, so another fish outside the band's cells is at least half a cell away.
+TRACK_HALFWIDTH_CELLS = 0.35
 RECENT_OBSTACLE_S = 10.0  # fleet-clock seconds a newly seen obstacle keeps a one-cell berth
 MODE_RETRY_S = 60.0
 
@@ -330,11 +333,14 @@ class FishAgent:
         cells, times = [wps[0]], [first[wps[0]]]
         for a, b in zip(wps, wps[1:]):
             ta, tb = last[a], first[b]
-            seg = segment_cells(a, b)
             length = math.dist(a, b) or 1.0
-            for c in seg[1:]:
-                s = ((c[0] - a[0]) * (b[0] - a[0]) + (c[1] - a[1]) * (b[1] - a[1])) / (length * length)
-                t = max(times[-1], ta + min(max(s, 0.0), 1.0) * (tb - ta))
+            swept = set(segment_cells(a, b)) | _band((a[0] + 0.5, a[1] + 0.5), b, TRACK_HALFWIDTH_CELLS)
+
+            def along(c, a=a, b=b, length=length):
+                return ((c[0] - a[0]) * (b[0] - a[0]) + (c[1] - a[1]) * (b[1] - a[1])) / (length * length)
+
+            for c in sorted(swept - {a}, key=along):
+                t = max(times[-1], ta + min(max(along(c), 0.0), 1.0) * (tb - ta))
                 if c != cells[-1]:
                     cells.append(c)
                     times.append(t)
@@ -569,20 +575,24 @@ def _drain(q: queue.Queue, limit: int = 500) -> list:
     return out
 
 
-def _clear_line(grid: np.ndarray, rc: tuple[float, float], cell: Cell, halfwidth: float = 0.25) -> bool:
-    """Whether a band of ``halfwidth`` cells around the segment from point ``rc`` to a cell centre is free."""
+def _band(rc: tuple[float, float], cell: Cell, halfwidth: float) -> set[Cell]:
+    """Cells touched by a band of ``halfwidth`` cells either side of the segment from point ``rc`` to a cell centre."""
     tr, tc = cell[0] + 0.5, cell[1] + 0.5
     length = math.hypot(tr - rc[0], tc - rc[1])
     if length < 1e-9:
-        return True
+        return {(math.floor(rc[0]), math.floor(rc[1]))}
     bearing = math.atan2(tc - rc[1], -(tr - rc[0]))
     pr, pc = (tc - rc[1]) / length * halfwidth, (tr - rc[0]) / length * halfwidth  # perpendicular offset
-    rows, cols = grid.shape
+    out = set()
     for side in (-1.0, 0.0, 1.0):
-        for (r, c), _ in ray_cells(rc[0] + side * pr, rc[1] - side * pc, bearing, length):
-            if not (0 <= r < rows and 0 <= c < cols) or grid[r, c]:
-                return False
-    return True
+        out.update(c for c, _ in ray_cells(rc[0] + side * pr, rc[1] - side * pc, bearing, length))
+    return out
+
+
+def _clear_line(grid: np.ndarray, rc: tuple[float, float], cell: Cell, halfwidth: float = 0.25) -> bool:
+    """Whether a band of ``halfwidth`` cells around the segment from point ``rc`` to a cell centre is free."""
+    rows, cols = grid.shape
+    return all(0 <= r < rows and 0 <= c < cols and not grid[r, c] for r, c in _band(rc, cell, halfwidth))
 
 
 def _distance_to_track(rc: tuple[float, float], track: list[Cell]) -> float:
@@ -619,10 +629,7 @@ class Companion:
     def __init__(self, cfg: FleetConfig, use_bus: bool = True, priorities: dict[int, int] | None = None):
         """``priorities``: of the whole fleet, when ``cfg`` is a ``--fish`` selection of it."""
         self.cfg = cfg
-        chart = load_map(cfg.chart) if cfg.chart else None
-        if chart is not None and chart.shape != cfg.grid.shape:
-            raise ConfigError(f"{cfg.source}: grid.chart: map is {chart.shape[0]} x {chart.shape[1]}, "
-                              f"grid is {cfg.grid.rows} x {cfg.grid.cols}")
+        chart = load_map(cfg.chart) if cfg.chart else None  # checked against the grid by load_fleet
         plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # load the numba kernels now
         if priorities is None:
             priorities = {f.id: f.priority for f in cfg.fish}
@@ -702,6 +709,8 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(message)s", stream=sys.stdout)
     if not args.verbose:
         logging.getLogger("companion.mavlink").setLevel(logging.WARNING)
+    import zenoh
+
     try:
         cfg = load_fleet(args.config)
         # every process must rank every fish alike, not only the ones it serves
@@ -711,6 +720,11 @@ def main(argv: list[str] | None = None) -> int:
         comp = Companion(cfg, priorities=priorities)
     except (ConfigError, ValueError) as exc:
         print(f"shoal companion: {exc}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as exc:  # an endpoint zenoh cannot parse or bind
+        z = cfg.zenoh
+        print(f"shoal companion: {args.config}: zenoh: cannot open a session with listen={list(z.listen)} "
+              f"connect={list(z.connect)}: {exc}", file=sys.stderr)
         return 2
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: comp.stop.set())

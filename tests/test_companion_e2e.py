@@ -123,10 +123,6 @@ def test_uncharted_wall_is_found_by_sonar_and_avoided(tmp_path):
     assert truth["fish"]["1"]["distance_m"] > 13.0 + 5.0
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known shortfall: the companion plans around a moving obstacle as if it stood still (a one-cell berth "
-    "for RECENT_OBSTACLE_S, no motion prediction), so a shuttle that moves into the new route hits the fish "
-    "in about 1 run in 5 here (4 of 20 runs at speedup 4 on this shared 2-core machine); see issue #4"))
 def test_moving_obstacle_across_the_route_is_avoided(tmp_path):
     # a shuttle between (2, 6) and (8, 6) at 0.3 m/s: it crosses fish 1's straight route along row 5
     # every 20 s, so whatever the phase when the companion connects, the fish meets it.

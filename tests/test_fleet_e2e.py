@@ -341,15 +341,6 @@ INTERSECTION_FISH = [  # each crosses the square on its own lane
 ]
 
 
-# Known failure outside the companion: the emulator (sitl/vehicle.py) does not honour the hold time
-# of MAV_CMD_NAV_WAYPOINT (param1), so a fish the planner told to wait for the other swims on and
-# arrives early (the log shows "running -8.2 s off schedule" at the corridor mouth); then the two
-# meet head-on in the corridor (collision or both holding). Non-strict: it passes when no wait is needed.
-SITL_IGNORES_HOLDS = pytest.mark.xfail(
-    reason="sitl ignores NAV_WAYPOINT param1 hold times: planned waits are not swum", strict=False)
-
-
-@SITL_IGNORES_HOLDS
 def test_two_fish_swap_through_a_corridor_share_obstacles_and_serve_late_joiners(tmp_path):
     with FleetRun(tmp_path, 7, 16, corridor_chart(), CORRIDOR_FISH, uncharted=[UNCHARTED]) as run:
         run.wait_all_reached()
@@ -371,7 +362,6 @@ def test_two_fish_swap_through_a_corridor_share_obstacles_and_serve_late_joiners
         assert {(3, c) for c in range(6, 10)} <= run.shared_cells()  # both swam the corridor
 
 
-@SITL_IGNORES_HOLDS
 def test_four_fish_cross_an_intersection(tmp_path):
     with FleetRun(tmp_path, 11, 11, intersection_chart(), INTERSECTION_FISH) as run:
         run.wait_all_reached()
