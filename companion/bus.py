@@ -139,6 +139,28 @@ def validate_plan(d: dict) -> dict:
     return d
 
 
+def validate_obstacles(d: dict) -> dict:
+    """Check ``cells`` (and the optional ``cleared``) of a ``shoal.obstacles/1`` dict."""
+    _cells(_need(d, "cells", list, SCHEMA_OBSTACLES), "cells", SCHEMA_OBSTACLES)
+    _cells(d.get("cleared", []), "cleared", SCHEMA_OBSTACLES)
+    return d
+
+
+def validate_pose(d: dict) -> dict:
+    """Check the position fields of a ``shoal.pose/1`` dict (readers use row/col and lat/lon)."""
+    s = SCHEMA_POSE
+    for name in ("row", "col"):
+        _need(d, name, int, s)
+    for name in ("lat", "lon"):
+        _need(d, name, (int, float), s)
+    if not (-90.0 <= d["lat"] <= 90.0 and -180.0 <= d["lon"] <= 180.0):
+        raise PayloadError(f"{s}: lat/lon {d['lat']}/{d['lon']} off the globe")
+    return d
+
+
+VALIDATORS = {"plan": validate_plan, "obstacles": validate_obstacles, "pose": validate_pose}
+
+
 def encode(d: dict) -> bytes:
     return json.dumps(d, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
@@ -298,8 +320,9 @@ class Bus:
                 raise PayloadError(f"fleet {d['fleet']!r} is not {self.fleet!r}")
             if d["fish"] != fish:
                 raise PayloadError(f"fish {d['fish']} published on the key of fish {fish}")
+            if topic in VALIDATORS:
+                VALIDATORS[topic](d)
             if topic == "plan":
-                validate_plan(d)
                 if self.fleet_key and not verify(d, self.fleet_key):
                     raise PayloadError("plan has no valid HMAC tag for the fleet key")
         except PayloadError as exc:

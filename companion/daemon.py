@@ -47,6 +47,7 @@ POSE_PERIOD_S = 0.5
 REACHED_RADIUS_CELLS = 0.5
 CLOSE_AHEAD_CELLS = 6
 AGENT_RESTART_S = 2.0
+SONAR_MAX_YAW_RATE_DPS = 45.0  # pings taken while turning faster are not mapped
 # Published tracks cover a band this wide either side of each segment: a fish tracks its line to
 # about 0.15 cells, so another fish outside the band's cells is at least half a cell away.
 TRACK_HALFWIDTH_CELLS = 0.35
@@ -89,6 +90,7 @@ class FishAgent:
         self.sec_per_cell = self.spec.cell_m / fish.speed_mps
         self._last_pose = 0.0
         self.sonar_rejected = 0
+        self.sonar_skipped = 0
         self.mission_last_seq = 0
         self._before_lost = CONNECTING
 
@@ -193,6 +195,13 @@ class FishAgent:
             n, e = self.spec.latlon_to_ne(pos.lat, pos.lon)
             dt = max(0.0, reading.time_s - pos.time_s) * self.link.clock.rate  # vehicle seconds since the fix
             n, e = n + pos.vn_mps * dt, e + pos.ve_mps * dt
+            if abs(reading.yaw_rate_dps) > SONAR_MAX_YAW_RATE_DPS:
+                self.sonar_skipped += 1  # the beams' bearings are too uncertain while turning fast
+                continue
+            if reading.heading_time_s is not None:  # bring the heading to the ping's time too
+                dt_h = max(0.0, reading.time_s - reading.heading_time_s) * self.link.clock.rate
+                scan = dataclasses.replace(scan, bearings_deg=tuple(
+                    b + reading.yaw_rate_dps * dt_h for b in scan.bearings_deg))
             ch = self.world.integrate(scan, n, e, ignore, now=self.link.fleet_time())
             total.blocked |= ch.blocked
             total.cleared |= ch.cleared
@@ -226,7 +235,7 @@ class FishAgent:
                 return
             if kind == "obstacles":
                 ch = self.world.add_reported(payload["cells"], self._ignore_cells() | {self.cell()},
-                                             now=self.link.fleet_time())
+                                             now=self.link.fleet_time(), cleared=payload.get("cleared", ()))
                 if ch:
                     self._on_map_change(ch, source=f"fish {payload['fish']}")
             elif kind == "plan" and self.plan is not None and self.state == RUNNING:
@@ -499,7 +508,7 @@ class FishAgent:
             self.bus.publish("status", {
                 "schema": busmod.SCHEMA_STATUS, "fleet": self.cfg.fleet, "fish": self.fish.id,
                 "stamp": self._stamp(), "state": state, "detail": detail,
-                "replans": self.replans, "sonar_rejected": self.sonar_rejected,
+                "replans": self.replans, "sonar_rejected": self.sonar_rejected, "sonar_skipped": self.sonar_skipped,
                 "link": self.link.stats() if self.link is not None else {},
             })
 
@@ -688,7 +697,7 @@ class Companion:
                     a.events.put(("plan", msg.data))
         elif msg.topic == "pose" and msg.fish not in self.local_ids:
             self.fleet_state.update_pose(msg.data)
-        elif msg.topic == "obstacles" and msg.data.get("cells"):
+        elif msg.topic == "obstacles" and (msg.data.get("cells") or msg.data.get("cleared")):
             for a in others:
                 a.events.put(("obstacles", msg.data))
 

@@ -229,9 +229,15 @@ class WorldView:
         d = dist_cells + 0.02
         return math.floor(row - d * math.cos(b)), math.floor(col + d * math.sin(b))
 
-    def add_reported(self, cells, ignore: set[Cell] = frozenset(), now: float = 0.0) -> Change:
-        """Merge obstacle cells another fish reported (each counts as a confirmed hit)."""
-        return self._apply({tuple(c): BLOCKED_AT for c in cells}, ignore, now)
+    def add_reported(self, cells, ignore: set[Cell] = frozenset(), now: float = 0.0, cleared=()) -> Change:
+        """Merge another fish's report: its new obstacle cells count as a confirmed hit each, and
+        the cells it saw clear again drop below the threshold here too (the newest sighting wins)."""
+        delta = {tuple(c): BLOCKED_AT for c in cells}
+        for c in map(tuple, cleared):
+            r, col = c
+            if 0 <= r < self.spec.rows and 0 <= col < self.spec.cols:
+                delta[c] = min(0.0, BLOCKED_AT - 0.1 - self.logodds[r, col])
+        return self._apply(delta, ignore, now)
 
     def _apply(self, delta: dict[Cell, float], ignore, now: float) -> Change:
         change = Change()

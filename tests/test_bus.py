@@ -126,3 +126,18 @@ def test_parse_with_fleet_key_needs_a_valid_tag(bus):
     assert bus.rejected == {"plan": 1}
     msg = bus._parse("shoal/t/fish/2/plan", encode(sign(good_plan(), k)))
     assert msg is not None and msg.data["tag"]
+
+
+def test_obstacle_and_pose_payloads_are_checked_field_by_field():
+    from companion.bus import PayloadError, validate_obstacles, validate_pose
+
+    validate_obstacles({"cells": [[1, 2]], "cleared": [[3, 4]]})
+    with pytest.raises(PayloadError, match="'cleared'"):
+        validate_obstacles({"cells": [], "cleared": [["a", 1]]})
+    with pytest.raises(PayloadError, match="'cells'"):
+        validate_obstacles({"cells": "everything"})
+    validate_pose({"row": 1, "col": 2, "lat": 33.8, "lon": -118.4})
+    with pytest.raises(PayloadError, match="'row'"):
+        validate_pose({"row": 1.5, "col": 2, "lat": 33.8, "lon": -118.4})
+    with pytest.raises(PayloadError, match="off the globe"):
+        validate_pose({"row": 1, "col": 2, "lat": 91.0, "lon": -118.4})

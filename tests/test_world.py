@@ -178,3 +178,14 @@ def test_a_wall_found_bit_by_bit_is_not_moving():
     for t, row in enumerate(range(1, 6)):
         w.add_reported([(row, 4)], now=float(t))  # never seen to clear
     assert w.moving_obstacles(now=4.0) == []
+
+
+def test_a_cell_another_fish_saw_clear_again_clears_here_too():
+    from companion.grid import GridSpec
+    from companion.world import WorldView
+
+    w = WorldView(GridSpec(5, 5, 1.0, 33.0, -118.0))
+    assert w.add_reported([(2, 3)]).blocked == {(2, 3)}
+    change = w.add_reported([], cleared=[(2, 3)])
+    assert change.cleared == {(2, 3)} and not w.blocked[2, 3]
+    assert w.add_reported([], cleared=[(9, 9)]).cleared == set()  # off the grid: ignored

@@ -281,6 +281,8 @@ class VehicleState:
     position: GlobalPosition | None = None
     local: LocalPosition | None = None
     heading_deg: float | None = None
+    yaw_rate_dps: float = 0.0  # from ATTITUDE.yawspeed; vehicle-clock degrees per second
+    heading_time_s: float | None = None  # local monotonic time of the last ATTITUDE
     home: Home | None = None
     mission_current: int | None = None
     last_reached: int | None = None
@@ -328,6 +330,8 @@ class ObstacleReading:
     position: GlobalPosition | None
     local: LocalPosition | None
     heading_deg: float | None
+    yaw_rate_dps: float = 0.0
+    heading_time_s: float | None = None
 
     @classmethod
     def from_msg(cls, msg, state: VehicleState, time_s: float, fleet_time_s: float | None) -> ObstacleReading:
@@ -344,6 +348,8 @@ class ObstacleReading:
             position=state.position,
             local=state.local,
             heading_deg=state.heading_deg,
+            yaw_rate_dps=state.yaw_rate_dps,
+            heading_time_s=state.heading_time_s,
         )
 
 
@@ -865,7 +871,8 @@ class VehicleLink:
         if not math.isfinite(msg.yaw) or abs(msg.yaw) > 4 * math.pi:
             self._refuse(msg, f"yaw {msg.yaw} rad")
             return
-        self._update(heading_deg=math.degrees(msg.yaw) % 360.0)
+        rate = math.degrees(msg.yawspeed) if math.isfinite(msg.yawspeed) else 0.0
+        self._update(heading_deg=math.degrees(msg.yaw) % 360.0, yaw_rate_dps=rate, heading_time_s=now)
 
     def _on_home(self, msg, now: float) -> None:
         if not _on_globe(msg.latitude, msg.longitude):
