@@ -35,7 +35,7 @@ from companion.fleet import FleetState, first_conflict, outranks, reservations_f
 from companion.grid import Cell, load_map, path_length, ray_cells
 from companion.mavlink import MODE_AUTO, MODE_POSHOLD
 from companion.mavlink.link import CommandRejected, LinkError, VehicleLink
-from companion.mavlink.mission import MissionItem, waypoint_items
+from companion.mavlink.mission import MissionDownloadError, MissionItem, waypoint_items
 from companion.planner import PlanResult, plan_path
 from companion.planner.smoothing import segment_cells
 from companion.world import BadScan, Change, Scan, WorldView
@@ -47,6 +47,7 @@ POSE_PERIOD_S = 0.5
 REACHED_RADIUS_CELLS = 0.5
 CLOSE_AHEAD_CELLS = 6
 AGENT_RESTART_S = 2.0
+RESUME_DOWNLOAD_S = 10.0
 SONAR_MAX_YAW_RATE_DPS = 45.0  # pings taken while turning faster are not mapped
 # Published tracks cover a band this wide either side of each segment: a fish tracks its line to
 # about 0.15 cells, so another fish outside the band's cells is at least half a cell away.
@@ -79,7 +80,9 @@ class FishAgent:
         self.link: VehicleLink | None = None
         self.goal: Cell = fish.goal
         self.state = CONNECTING
-        self.seq = 0
+        # plan seq starts at the UNIX time in ms, so it rises across companion restarts too
+        # (other fish drop a plan whose seq is not above the one they hold)
+        self.seq = int(time.time() * 1000)
         self.plan: dict | None = None
         self.track: list[Cell] = []  # cells the current mission sweeps (supercover of its segments)
         self.events: queue.Queue = queue.Queue()  # (kind, payload) from the dispatcher
@@ -131,6 +134,44 @@ class FishAgent:
         self.log.info("position valid at cell %s", list(self.cell()))
         return True
 
+    def _resume(self) -> bool:
+        """After a companion restart: adopt the mission the vehicle is swimming, if it still leads to the goal.
+
+        The vehicle is armed in AUTO with a mission whose last waypoint is this
+        fish's goal and whose remaining segments are clear on the map: the agent
+        publishes that route as its plan (seq above the last one on the bus) and
+        uploads nothing. Otherwise it plans afresh.
+        """
+        st = self.link.state
+        own = self.fleet.latest_plan(self.fish.id)
+        self.seq = max(self.seq, own["seq"] if own else 0)
+        if not (st.armed and st.custom_mode == MODE_AUTO):
+            return False
+        try:
+            items = self.link.download_mission(timeout_s=RESUME_DOWNLOAD_S)
+        except (LinkError, MissionDownloadError) as exc:
+            self.log.warning("cannot download the vehicle's mission (%s): planning afresh", exc)
+            return False
+        current = st.mission_current if st.mission_current is not None else 1
+        cells = [self.spec.latlon_to_cell(it.lat, it.lon) for it in items[max(current, 1):]]
+        if len(items) < 2 or not cells or cells[-1] != self.goal:
+            return False
+        here = self.cell()
+        route = [here] + [c for c in cells if c != here]
+        n, e = self.spec.latlon_to_ne(st.position.lat, st.position.lon)
+        if not _clear_line(self.world.blocked, self.spec.ne_to_rc(n, e), route[min(1, len(route) - 1)]) or any(
+                not _clear_line(self.world.blocked, (a[0] + 0.5, a[1] + 0.5), b) for a, b in zip(route[1:], route[2:])):
+            return False
+        result = PlanResult("ok", route, path_length(route), route, path_length(route), -1, [], 0.0, None,
+                            {"algorithm": "resumed"}, [])
+        self.mission_last_seq = len(items) - 1
+        self.track, times = self._timed_track(result, self.link.fleet_time())
+        self.plan = self._plan_payload("planned", result, self.track, times)
+        self._publish_plan()
+        self._set_state(RUNNING, f"resumed the vehicle's mission at item {current} of {len(items) - 1}, "
+                                 f"plan {self.seq}, nothing uploaded")
+        return True
+
     def _wait(self, stop: threading.Event, wait) -> bool:
         while not stop.is_set():
             try:
@@ -141,7 +182,8 @@ class FishAgent:
         return False
 
     def _loop(self, stop: threading.Event) -> None:
-        self.request_replan("start", now=0.0)
+        if not self._resume():
+            self.request_replan("start", now=0.0)
         while not stop.is_set():
             self.step(time.monotonic())
             stop.wait(TICK_S)
@@ -659,6 +701,8 @@ class Companion:
         threads = [threading.Thread(target=a.run, args=(self.stop,), name=f"fish-{a.fish.id}", daemon=True)
                    for a in self.agents]
         if self.bus is not None:
+            for plan in self.bus.query_plans():  # the fleet as it stands (also our own plans before a restart)
+                self.fleet_state.update_plan(plan)
             for a in self.agents:
                 self.bus.announce(a.fish.id)
             threads.append(threading.Thread(target=self._dispatch, name="bus", daemon=True))

@@ -164,7 +164,7 @@ def _progress(goals, latest, states, elapsed: float) -> None:
     parts = []
     for fid in sorted(goals):
         p = latest.get(fid)
-        parts.append(f"fish {fid}: {states.get(fid, 'starting')}" + (f" (plan {p['seq']})" if p else ""))
+        parts.append(f"fish {fid}: {states.get(fid, 'starting')}" + (f" ({p['replans']} replans)" if p else ""))
     line = " | ".join(parts)
     if line == _last_line[0]:
         return

@@ -138,6 +138,11 @@ class FleetState:
             peer.plan = plan
             return True
 
+    def latest_plan(self, fish: int) -> dict | None:
+        with self._lock:
+            peer = self.peers.get(fish)
+            return None if peer is None else peer.plan
+
     def update_pose(self, pose: dict) -> None:
         with self._lock:
             self._peer(pose["fish"]).pose = pose
