@@ -113,25 +113,19 @@ def test_killed_peer_restarts_and_rejoins_the_fleet(tmp_path):
             f"shoal/{run.fleet}/fish/*/alive", lambda s: alive.put((str(s.key_expr), str(s.kind))), history=True)
         run.stack.callback(sub.undeclare)
         key3 = f"shoal/{run.fleet}/fish/3/alive"
-        # the recorder may miss the first plans (they can precede its session): any plan of 1 and 2 will do
-        run.recorder.wait_until(lambda r: set(r.latest()) == {1, 2, 3} and r.latest()[3]["status"] == "planned",
-                                30.0, "fish 3 under way and plans of all three")
+        # under way: mission uploaded, armed, AUTO (the recorder may have missed that first plan)
+        for fid, comp in enumerate(run.companions, 1):
+            comp.wait_for(f"fish {fid}: running (plan", 30.0)
         wait_alive(alive, key3, "PUT", 10.0)
         for comp in run.companions[:2]:
             comp.wait_for("fish 3 joined the bus", 10.0)
 
-        victim = run.companions[2]
-        os.killpg(victim.popen.pid, signal.SIGKILL)
-        assert victim.popen.wait(10) == -signal.SIGKILL
+        kill_fish_3(run)
         wait_alive(alive, key3, "DELETE", 10.0)
         for comp in run.companions[:2]:
             comp.wait_for("fish 3 left the bus", 10.0)
         n_samples = len(run.recorder.samples)
-
-        args = python_module("companion", "--config", str(run.configs[2]), "--fish", "3")
-        again = run.stack.enter_context(Proc(args, name="companion[3] again"))
-        run.companions[2] = again
-        again.wait_for("companion ready", READY_S)
+        again = restart_fish_3(run)
         wait_alive(alive, key3, "PUT", 20.0)
         for comp in run.companions[:2]:
             assert sum("fish 3 joined the bus" in ln for ln in comp.lines) == 2, comp.output()[-3000:]
@@ -144,6 +138,45 @@ def test_killed_peer_restarts_and_rejoins_the_fleet(tmp_path):
         run.assert_arrived_without_collisions()
     plans3 = [d for k, d in run.recorder.samples[n_samples:] if k.endswith("/fish/3/plan")]
     assert plans3[-1]["status"] == "reached", plans3  # the restarted process took fish 3 to its goal
+
+
+def kill_fish_3(run: FleetRun) -> None:
+    victim = run.companions[2]
+    os.killpg(victim.popen.pid, signal.SIGKILL)
+    assert victim.popen.wait(10) == -signal.SIGKILL
+
+
+def restart_fish_3(run: FleetRun) -> Proc:
+    """The same command line again; it replaces the killed one in ``run.companions`` (stopped at exit)."""
+    args = python_module("companion", "--config", str(run.configs[2]), "--fish", "3")
+    again = run.stack.enter_context(Proc(args, name="companion[3] again"))
+    run.companions[2] = again
+    again.wait_for("companion ready", READY_S)
+    return again
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "companion/daemon.py FishAgent._resume adopts a mission the vehicle has already completed (at its goal, "
+    "item N of N) as RUNNING; _check_progress needs link.state.last_reached >= mission_last_seq, but the "
+    "MISSION_ITEM_REACHED came before the new link existed, so last_reached stays None and the fish never "
+    "reports reached"))
+def test_fish_that_arrived_while_its_companion_was_down_is_reached_after_restart(tmp_path):
+    chart = np.zeros((OPEN_ROWS, OPEN_COLS), bool)
+    with FleetRun(tmp_path, OPEN_ROWS, OPEN_COLS, chart, THREE_FISH, groups=[[1], [2], [3]]) as run:
+        run.companions[2].wait_for("fish 3: running (plan", 30.0)  # uploaded, armed, AUTO
+        kill_fish_3(run)
+        truth = tmp_path / "truth.jsonl"
+        deadline = time.monotonic() + 30.0
+        while '"mission_complete","fish":3' not in truth.read_text().replace(" ", ""):
+            if time.monotonic() > deadline:  # pytest.fail, not assert: the xfail covers AssertionError only
+                pytest.fail("precondition: fish 3 did not complete its mission with its companion down")
+            time.sleep(0.2)  # polling a file the emulator appends to, with a deadline
+        again = restart_fish_3(run)
+        try:
+            run.wait_all_reached(15.0)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}\nrestarted companion:\n{again.output()[-3000:]}") from None
+        run.assert_arrived_without_collisions()
 
 
 def wait_alive(alive: queue.Queue, key: str, kind: str, timeout_s: float) -> None:
