@@ -44,6 +44,7 @@ log = logging.getLogger("shoal.companion")
 
 TICK_S = 0.05
 POSE_PERIOD_S = 0.5
+PLAN_REPEAT_S = 2.0
 REACHED_RADIUS_CELLS = 0.5
 CLOSE_AHEAD_CELLS = 6
 AGENT_RESTART_S = 2.0
@@ -92,6 +93,7 @@ class FishAgent:
         self.recent_replans: deque[float] = deque()
         self.sec_per_cell = self.spec.cell_m / fish.speed_mps
         self._last_pose = 0.0
+        self._last_plan_put = 0.0
         self.sonar_rejected = 0
         self.sonar_skipped = 0
         self.mission_last_seq = 0
@@ -199,6 +201,11 @@ class FishAgent:
         if self.replan_due is not None and now >= self.replan_due:
             self.replan_due = None
             self.replan(self.replan_reason)
+        if self.plan is not None and self.bus is not None and now - self._last_plan_put >= PLAN_REPEAT_S:
+            # the same plan again (same seq): peers that joined, or whose link came up, since it was
+            # first published have it without a query; readers drop the duplicate
+            self._last_plan_put = now
+            self.bus.publish("plan", dict(self.plan))
         self._publish_pose(to_bus=now - self._last_pose >= POSE_PERIOD_S)
         if now - self._last_pose >= POSE_PERIOD_S:
             self._last_pose = now
@@ -344,7 +351,7 @@ class FishAgent:
         with_moving = dataclasses.replace(fleet, intervals=fleet.intervals + moving)
         # most careful first: moving obstacles' predicted paths and a berth round new obstacles;
         # each fallback drops one precaution rather than hold the fish
-        attempts = [(self.world.planning_grid(t0, RECENT_OBSTACLE_S), with_moving),
+        attempts = [(self.world.planning_grid(t0, RECENT_OBSTACLE_S, berth=1), with_moving),
                     (self.world.blocked.copy(), with_moving), (self.world.blocked.copy(), fleet)]
         result = None
         for grid, res in attempts:
@@ -478,7 +485,10 @@ class FishAgent:
         gn, ge = self.spec.cell_center_ne(self.goal)
         st = self.link.state
         n, e = self.spec.latlon_to_ne(st.position.lat, st.position.lon)
-        done = st.last_reached is not None and st.last_reached >= self.mission_last_seq
+        # MISSION_ITEM_REACHED of the last item may have gone by before this link existed (a restart):
+        # the current item being the last one counts too
+        done = (st.last_reached is not None and st.last_reached >= self.mission_last_seq) or (
+            st.mission_current is not None and st.mission_current >= self.mission_last_seq)
         if math.hypot(n - gn, e - ge) <= REACHED_RADIUS_CELLS * self.spec.cell_m and done:
             self._reached()
             return
@@ -587,6 +597,7 @@ class FishAgent:
         }
 
     def _publish_plan(self) -> None:
+        self._last_plan_put = time.monotonic()
         self.fleet.update_plan(self.plan)
         if self.bus is not None:
             self.bus.publish("plan", dict(self.plan))

@@ -141,11 +141,10 @@ def _drain(b, latest, first, states, plans_file) -> None:
     except queue.Empty:
         return
     while True:
-        if msg.topic == "plan":
-            plans_file.write(json.dumps(msg.data) + "\n")
+        if msg.topic == "plan" and (msg.fish not in latest or msg.data["seq"] > latest[msg.fish]["seq"]):
+            plans_file.write(json.dumps(msg.data) + "\n")  # each plan once (companions repeat the latest)
             plans_file.flush()
-            if msg.fish not in latest or msg.data["seq"] > latest[msg.fish]["seq"]:
-                latest[msg.fish] = msg.data
+            latest[msg.fish] = msg.data
             if msg.data["status"] == "planned":
                 first.setdefault(msg.fish, msg.data)
         elif msg.topic == "status":

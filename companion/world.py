@@ -119,8 +119,8 @@ class WorldView:
         """The grid to plan on (True = blocked). Do not modify."""
         return self._blocked
 
-    def planning_grid(self, now: float, recent_s: float) -> np.ndarray:
-        """The blocked grid with every uncharted cell that became blocked within ``recent_s`` grown by one cell.
+    def planning_grid(self, now: float, recent_s: float, berth: int = 1) -> np.ndarray:
+        """The blocked grid with every uncharted cell that became blocked within ``recent_s`` grown by ``berth`` cells.
 
         A newly seen obstacle may be a moving one: keeping a cell's berth from it
         until it has proven still gives the fish room when it steps aside. The
@@ -130,7 +130,7 @@ class WorldView:
         rows, cols = self.spec.shape
         for (r, c), t in self.seen_at.items():
             if now - t <= recent_s and self._blocked[r, c]:
-                grid[max(r - 1, 0):min(r + 2, rows), max(c - 1, 0):min(c + 2, cols)] = True
+                grid[max(r - berth, 0):min(r + berth + 1, rows), max(c - berth, 0):min(c + berth + 1, cols)] = True
         return grid
 
     def moving_obstacles(self, now: float, window_s: float = MOVING_WINDOW_S) -> list[tuple[tuple[float, float], tuple[float, float]]]:

@@ -155,11 +155,6 @@ def restart_fish_3(run: FleetRun) -> Proc:
     return again
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "companion/daemon.py FishAgent._resume adopts a mission the vehicle has already completed (at its goal, "
-    "item N of N) as RUNNING; _check_progress needs link.state.last_reached >= mission_last_seq, but the "
-    "MISSION_ITEM_REACHED came before the new link existed, so last_reached stays None and the fish never "
-    "reports reached"))
 def test_fish_that_arrived_while_its_companion_was_down_is_reached_after_restart(tmp_path):
     chart = np.zeros((OPEN_ROWS, OPEN_COLS), bool)
     with FleetRun(tmp_path, OPEN_ROWS, OPEN_COLS, chart, THREE_FISH, groups=[[1], [2], [3]]) as run:
