@@ -45,6 +45,7 @@ log = logging.getLogger("shoal.companion")
 TICK_S = 0.05
 POSE_PERIOD_S = 0.5
 PLAN_REPEAT_S = 2.0
+STATUS_PERIOD_S = 5.0
 REACHED_RADIUS_CELLS = 0.5
 CLOSE_AHEAD_CELLS = 6
 AGENT_RESTART_S = 2.0
@@ -94,6 +95,8 @@ class FishAgent:
         self.sec_per_cell = self.spec.cell_m / fish.speed_mps
         self._last_pose = 0.0
         self._last_plan_put = 0.0
+        self._last_status = 0.0
+        self.detail = ""
         self.sonar_rejected = 0
         self.sonar_skipped = 0
         self.mission_last_seq = 0
@@ -206,6 +209,8 @@ class FishAgent:
             # first published have it without a query; readers drop the duplicate
             self._last_plan_put = now
             self.bus.publish("plan", dict(self.plan))
+        if now - self._last_status >= STATUS_PERIOD_S:
+            self._publish_status()
         self._publish_pose(to_bus=now - self._last_pose >= POSE_PERIOD_S)
         if now - self._last_pose >= POSE_PERIOD_S:
             self._last_pose = now
@@ -555,7 +560,14 @@ class FishAgent:
 
     def _set_state(self, state: str, detail: str) -> None:
         self.state = state
+        self.detail = detail
         self.log.info("%s (%s)", state, detail)
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        """On every state change, and every `STATUS_PERIOD_S` with fresh counters (the monitor shows them)."""
+        self._last_status = time.monotonic()
+        state, detail = self.state, self.detail
         if self.bus is not None:
             self.bus.publish("status", {
                 "schema": busmod.SCHEMA_STATUS, "fleet": self.cfg.fleet, "fish": self.fish.id,

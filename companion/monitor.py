@@ -66,7 +66,7 @@ class FleetView:
             self.obstacles.difference_update(map(tuple, msg.data.get("cleared", [])))
 
     def table(self, rejected: dict[str, int]) -> str:
-        head = f"{'fish':>4} {'status':<17} {'seq':>4} {'length':>8} {'eta':>7} {'cell':>9} {'age':>6} link"
+        head = f"{'fish':>4} {'status':<17} {'seq':>4} {'length':>8} {'eta':>7} {'cell':>9} {'age':>6} {'rejected':>8} link"
         lines = [head]
         for fid in sorted(self.fish):
             v = self.fish[fid]
@@ -78,8 +78,8 @@ class FleetView:
             cell = f"{pose['row']},{pose['col']}" if pose else "-"
             link = pose.get("link", "-") if v.alive is not False else "gone"
             length = f"{p['length_m']:.1f}m" if "length_m" in p else "-"
-            lines.append(f"{fid:>4} {state:<17} {p.get('seq', '-'):>4} {length:>8} {eta:>7} {cell:>9} "
-                         f"{time.monotonic() - v.updated:>5.1f}s {link}")
+            lines.append(f"{fid:>4} {state:<17} {str(p.get('seq', '-'))[-4:]:>4} {length:>8} {eta:>7} {cell:>9} "
+                         f"{time.monotonic() - v.updated:>5.1f}s {_rejected(v.status):>8} {link}")
         bad = sum(rejected.values())
         lines.append(f"messages {self.messages}, malformed {bad}" + (f" {rejected}" if bad else ""))
         return "\n".join(lines)
@@ -99,6 +99,15 @@ class FleetView:
                 if 0 <= r < rows and 0 <= c < cols:
                     g[r][c] = mark
         return "\n".join("".join(row) for row in g)
+
+
+def _rejected(status: dict | None) -> str:
+    """MAVLink input the fish's companion refused: bad bytes, foreign system ids, impossible values, bad sonar."""
+    if not status:
+        return "-"
+    link = status.get("link") or {}
+    n = sum(int(link.get(k, 0)) for k in ("bad_data", "foreign_system", "bad_values"))
+    return str(n + int(status.get("sonar_rejected", 0)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -101,7 +101,8 @@ WALL_SCENARIO = scenario_toml(12, 16, [(1, (2, 1), 90.0)], "\n[[uncharted]]\nrec
 
 def test_uncharted_wall_is_found_by_sonar_and_avoided(tmp_path):
     fleet = lambda base: fleet_toml(12, 16, [(1, (2, 14))], base)  # noqa: E731
-    with run_pair(tmp_path, WALL_SCENARIO, fleet) as (comp, summary, sitl):
+    # speedup 4: the companion reacts in wall time; at 8 the fish swims 6.4 m per wall second
+    with run_pair(tmp_path, WALL_SCENARIO, fleet, speedup=4) as (comp, summary, sitl):
         first = comp.wait_for("fish 1: uploaded", 30).rstrip("\n")
         added = comp.wait_for("fish 1: sonar: obstacle cells added", 30).rstrip("\n")
         replan = comp.wait_for("fish 1: replan: obstacle at", 30).rstrip("\n")
