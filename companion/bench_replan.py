@@ -195,12 +195,6 @@ def _wait_reached(comp: Child, timeout_s: float) -> None:
         time.sleep(0.1)
 
 
-def _pct(values: list[float], q: float) -> float:
-    """Nearest-rank percentile."""
-    ordered = sorted(values)
-    return ordered[max(0, -(-round(q * len(ordered)) // 100) - 1)] if ordered else float("nan")
-
-
 def replan_work(opts: BenchOptions) -> int:
     return QUICK_EPISODES if opts.quick else EPISODES
 
@@ -221,7 +215,7 @@ def run_replan(opts: BenchOptions, progress: Progress) -> BenchOutput:
         s = list(e.samples_ms)
         table.rows.append([i, len(s), f"{min(s):.0f}" if s else "—", f"{statistics.median(s):.0f}" if s else "—",
                            f"{max(s):.0f}" if s else "—", e.unanswered, "yes" if e.arrived else "NO", e.collisions])
-    p50, p95 = _pct(samples, 50), _pct(samples, 95)
+    p50, p95 = bench_upload.nearest_rank(samples, 50), bench_upload.nearest_rank(samples, 95)
     table.notes += [
         "Measured from the companion's log: the `sonar: obstacle cells added` line that triggered a replan to the "
         "`uploaded N items` line (MISSION_ACK) of that replan; includes the 0.1 s replan debounce, planning and "

@@ -34,7 +34,7 @@ from companion.config import ConfigError, FishConfig, FleetConfig, load_fleet
 from companion.fleet import FleetState, first_conflict, outranks, reservations_for
 from companion.grid import Cell, load_map, path_length, ray_cells
 from companion.mavlink import MODE_AUTO, MODE_POSHOLD
-from companion.mavlink.link import CommandRejected, LinkError, VehicleLink
+from companion.mavlink.link import LinkError, VehicleLink
 from companion.mavlink.mission import MissionDownloadError, MissionItem, waypoint_items
 from companion.planner import PlanResult, plan_path
 from companion.planner.smoothing import segment_cells

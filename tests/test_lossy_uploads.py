@@ -24,14 +24,13 @@ from pathlib import Path
 import pytest
 from procs import ROOT, Proc, free_port_base, python_module
 
-from companion.grid import GridSpec
+from companion.mavlink.bench_upload import GRID, nearest_rank
 from companion.mavlink.link import VehicleLink
 from companion.mavlink.mission import waypoint_items
 
 pytestmark = pytest.mark.slow
 
 LOSS30 = ROOT / "tests" / "data" / "link_loss30.toml"
-GRID10 = GridSpec(rows=10, cols=10, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
 DEFAULT_UPLOADS = 3
 LONG_UPLOADS = 100
 WAYPOINTS = 20
@@ -46,13 +45,7 @@ def uploads_wanted() -> int:
 def mission(n: int, home) -> list:
     """The n-th mission: 20 cell centres of the open 10 x 10 water, shifted by n so that each differs."""
     cells = [(1 + (i + n) % 8, 1 + (3 * (i // 8) + n) % 8) for i in range(WAYPOINTS)]
-    return waypoint_items([GRID10.cell_latlon(c) for c in cells], (home.lat, home.lon), depth_m=2.0 + 0.1 * (n % 10))
-
-
-def percentile(values: list[float], q: float) -> float:
-    """Nearest-rank percentile (q in 0..100)."""
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, max(0, round(q / 100 * len(ordered) + 0.5) - 1))]
+    return waypoint_items([GRID.cell_latlon(c) for c in cells], (home.lat, home.lon), depth_m=2.0 + 0.1 * (n % 10))
 
 
 def test_consecutive_uploads_under_30_percent_loss_all_complete_and_none_is_partial(tmp_path: Path):
@@ -79,7 +72,7 @@ def test_consecutive_uploads_under_30_percent_loss_all_complete_and_none_is_part
             stats = lk.stats()
     print(
         f"\nlossy uploads (30 % loss each way, {WAYPOINTS} waypoints + home): {count}/{count} accepted and verified "
-        f"by download; upload time median {statistics.median(times):.2f} s, p95 {percentile(times, 95):.2f} s, "
+        f"by download; upload time median {statistics.median(times):.2f} s, p95 {nearest_rank(times, 95):.2f} s, "
         f"max {max(times):.2f} s; resends total {sum(resends)}, median {statistics.median(resends)}, "
         f"max {max(resends)}; {verified} settled by the verifying download; "
         f"download median {statistics.median(download_s):.2f} s; link bad_data {stats['bad_data']}"

@@ -19,6 +19,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import socket
 import statistics
 import subprocess
@@ -65,14 +66,14 @@ class UploadStats:
         )
 
 
-def p95(values: list[float]) -> float:
-    """The 95th percentile (nearest rank).
+def nearest_rank(values: list[float], q: float) -> float:
+    """The q-th percentile by nearest rank (q in 0..100); nan for no values. Shared by the benchmarks.
 
-    >>> p95(list(range(1, 101)))
-    95
+    >>> nearest_rank(list(range(1, 101)), 95), nearest_rank([3.0, 1.0, 2.0], 50)
+    (95, 2.0)
     """
     ordered = sorted(values)
-    return ordered[max(0, -(-95 * len(ordered) // 100) - 1)]
+    return ordered[max(0, math.ceil(q * len(ordered) / 100) - 1)] if ordered else float("nan")
 
 
 def bench_items(home: tuple[float, float]) -> list[MissionItem]:
@@ -91,7 +92,7 @@ def measure(connection: str, runs: int, scenario: str = "") -> UploadStats:
     ok_ms = [r.elapsed_s * 1000.0 for r in results if r.ok] or [float("nan")]
     return UploadStats(
         scenario=scenario or connection, items=len(items), runs=runs,
-        completed=sum(r.ok for r in results), median_ms=statistics.median(ok_ms), p95_ms=p95(ok_ms),
+        completed=sum(r.ok for r in results), median_ms=statistics.median(ok_ms), p95_ms=nearest_rank(ok_ms, 95),
         max_ms=max(ok_ms), mean_resends=statistics.fmean(r.retries for r in results),
     )  # fmt: skip
 

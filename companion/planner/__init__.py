@@ -30,7 +30,7 @@ import numpy as np
 from companion.grid import Cell, as_grid, check_cell, moves, path_length
 from companion.planner import aco
 from companion.planner.astar import astar, cost_to_go
-from companion.planner.smoothing import line_of_sight, segment_cells, smooth_path
+from companion.planner.smoothing import smooth_path
 
 __all__ = ["PlanResult", "Reservations", "plan_path", "astar", "cost_to_go", "smooth_path"]
 
