@@ -55,6 +55,13 @@ SONAR_MAX_YAW_RATE_DPS = 45.0  # pings taken while turning faster are not mapped
 # about 0.15 cells, so another fish outside the band's cells is at least half a cell away.
 TRACK_HALFWIDTH_CELLS = 0.35
 RECENT_OBSTACLE_S = 10.0  # fleet-clock seconds a newly seen obstacle keeps a one-cell berth
+# Plans are made with the full safety margin but a published plan is only replanned when another
+# eats more than this share of it: a fish that sets off 0.2 s late, or a neighbour re-timed by a
+# second, must not start a fleet-wide cascade of replans (which then hits the rate limit and
+# defers the replans that matter). What is left (half of 3 s = 1.2 m at 0.8 m/s) is still a
+# whole cell between the fish.
+CONFLICT_TOLERANCE = 0.5
+IMMINENT_CONFLICT_S = 20.0  # fleet seconds: a conflict closer than this is replanned whatever the rate
 MODE_RETRY_S = 60.0
 
 CONNECTING = "connecting"
@@ -90,6 +97,9 @@ class FishAgent:
         self.events: queue.Queue = queue.Queue()  # (kind, payload) from the dispatcher
         self.replan_due: float | None = None
         self.replan_reason = ""
+        # fleet time from which the pending replan is exempt from the rate limit (-inf: at once,
+        # inf: never); the most urgent trigger of those joined in the debounce window wins
+        self.replan_urgent_at = math.inf
         self.replans = 0
         self.recent_replans: deque[float] = deque()
         self.sec_per_cell = self.spec.cell_m / fish.speed_mps
@@ -188,7 +198,7 @@ class FishAgent:
 
     def _loop(self, stop: threading.Event) -> None:
         if not self._resume():
-            self.request_replan("start", now=0.0)
+            self.request_replan("start", now=0.0, urgent_at=-math.inf)
         while not stop.is_set():
             self.step(time.monotonic())
             stop.wait(TICK_S)
@@ -203,7 +213,7 @@ class FishAgent:
             self._check_progress()
         if self.replan_due is not None and now >= self.replan_due:
             self.replan_due = None
-            self.replan(self.replan_reason)
+            self.replan(self.replan_reason, urgent=self.link.fleet_time() >= self.replan_urgent_at)
         if self.plan is not None and self.bus is not None and now - self._last_plan_put >= PLAN_REPEAT_S:
             # the same plan again (same seq): peers that joined, or whose link came up, since it was
             # first published have it without a query; readers drop the duplicate
@@ -270,7 +280,7 @@ class FishAgent:
         if change.cleared:
             self.log.info("%s: cells cleared %s", source, sorted(map(list, change.cleared)))
         if self.state == HOLDING:
-            self.request_replan("map changed")
+            self.request_replan("map changed", urgent_at=-math.inf)
             return
         n = self.cfg.companion.obstacle_near_path_cells
         near = {(r + dr, c + dc) for r, c in change.blocked for dr in range(-n, n + 1) for dc in range(-n, n + 1)}
@@ -279,7 +289,7 @@ class FishAgent:
         close = {(r + dr, c + dc) for r, c in change.blocked for dr in (-1, 0, 1) for dc in (-1, 0, 1)}
         hit = near.intersection(ahead) | close.intersection(ahead[:CLOSE_AHEAD_CELLS])
         if hit:
-            self.request_replan(f"obstacle at {sorted(map(list, hit))[0]} near the path")
+            self.request_replan(f"obstacle at {sorted(map(list, hit))[0]} near the path", urgent_at=-math.inf)
 
     def _ingest_events(self) -> None:
         while True:
@@ -308,26 +318,45 @@ class FishAgent:
     def _check_conflict(self, other: dict) -> None:
         if other not in self.fleet.plans_to_respect(self.fish.id):
             return
-        c = first_conflict(self._remaining_plan(), other, self.cfg.companion.safety_margin_s)
+        c = first_conflict(self._remaining_plan(), other, self._check_margin())
         if c is not None:
-            self.request_replan(str(c))
+            self.request_conflict_replan(str(c), c)
 
     # ---- planning --------------------------------------------------------
 
-    def request_replan(self, reason: str, now: float | None = None) -> None:
-        """Debounced: the first trigger sets the time, later ones within the window join it."""
-        if self.replan_due is None:
-            now = time.monotonic() if now is None else now
-            self.replan_due = now + (0.0 if reason == "start" else self.cfg.companion.replan_debounce_s)
-            self.replan_reason = reason
+    def request_replan(self, reason: str, now: float | None = None, urgent_at: float = math.inf) -> None:
+        """Debounced: the first trigger sets the time, later ones within the window join it.
 
-    def replan(self, reason: str) -> None:
+        ``urgent_at`` is the fleet time from which this replan may not be
+        deferred by the rate limit (``-inf`` for an obstacle: at once). A later
+        trigger that is more urgent than the pending one brings its urgency
+        (and its reason) to it, so an obstacle is never stuck behind a deferred
+        conflict.
+        """
+        now = time.monotonic() if now is None else now
+        due = now + (0.0 if reason == "start" else self.cfg.companion.replan_debounce_s)
+        if self.replan_due is None:
+            self.replan_due, self.replan_reason, self.replan_urgent_at = due, reason, urgent_at
+        elif urgent_at < self.replan_urgent_at:
+            self.replan_due = min(self.replan_due, due)
+            self.replan_reason, self.replan_urgent_at = reason, urgent_at
+
+    def request_conflict_replan(self, reason: str, conflict) -> None:
+        """A conflict with a plan this fish respects: urgent `IMMINENT_CONFLICT_S` before it happens."""
+        self.request_replan(reason, urgent_at=conflict.t - IMMINENT_CONFLICT_S)
+
+    def _check_margin(self) -> float:
+        """The margin a published plan must keep to plans it respects before it is replanned."""
+        return self.cfg.companion.safety_margin_s * CONFLICT_TOLERANCE
+
+    def replan(self, reason: str, urgent: bool = True) -> None:
+        """Plan from the current cell and fly it; a non-urgent replan waits while the rate limit is reached."""
         now = time.monotonic()
         while self.recent_replans and now - self.recent_replans[0] > 60.0:
             self.recent_replans.popleft()
-        if len(self.recent_replans) >= self.cfg.companion.max_replans_per_min and not reason.startswith("obstacle"):
+        if len(self.recent_replans) >= self.cfg.companion.max_replans_per_min and not urgent:
             self.log.warning("replan (%s) deferred: %d replans in the last minute", reason, len(self.recent_replans))
-            self.request_replan(reason, now=now + 1.0)
+            self.request_replan(reason, now=now + 1.0, urgent_at=self.replan_urgent_at)
             return
         self.recent_replans.append(now)
         start = self.cell()
@@ -435,7 +464,7 @@ class FishAgent:
         if not _clear_line(self.world.blocked, self.spec.ne_to_rc(*self.spec.latlon_to_ne(pos.lat, pos.lon)),
                            waypoints[0]):
             # the fish swam on during the upload and the new first segment is no longer clear from there
-            self.request_replan("moved during the upload", now=time.monotonic())
+            self.request_replan("moved during the upload", now=time.monotonic(), urgent_at=-math.inf)
         try:
             self._start_mission()
         except LinkError as exc:  # CommandRejected and CommandTimeout too
@@ -455,9 +484,9 @@ class FishAgent:
         self._set_state(RUNNING, f"plan {self.seq}: {len(waypoints)} waypoints")
         if late > 0:
             for other in self.fleet.plans_to_respect(self.fish.id):
-                c = first_conflict(self.plan, other, self.cfg.companion.safety_margin_s)
+                c = first_conflict(self.plan, other, self._check_margin())
                 if c is not None:
-                    self.request_replan(f"set off {late:.1f} s after planning: {c}")
+                    self.request_conflict_replan(f"set off {late:.1f} s after planning: {c}", c)
                     return
 
     def _start_mission(self) -> None:
@@ -500,7 +529,7 @@ class FishAgent:
         self._check_schedule()
         off = _distance_to_track(self.spec.ne_to_rc(n, e), self._remaining_track() or self.track)
         if off * self.spec.cell_m > self.cfg.companion.off_path_margin_m:
-            self.request_replan(f"off path by {off * self.spec.cell_m:.1f} m at {list(cell)}")
+            self.request_replan(f"off path by {off * self.spec.cell_m:.1f} m at {list(cell)}", urgent_at=-math.inf)
 
     def _check_schedule(self) -> None:
         """Republish the plan shifted in time when the fish runs late or early by half the margin.
@@ -522,9 +551,9 @@ class FishAgent:
                      "cells": cells[k:], "times": [t + lag for t in times[k:]]}
         self._publish_plan()
         for other in self.fleet.plans_to_respect(self.fish.id):
-            c = first_conflict(self.plan, other, self.cfg.companion.safety_margin_s)
+            c = first_conflict(self.plan, other, self._check_margin())
             if c is not None:
-                self.request_replan(f"running {lag:+.1f} s off schedule: {c}")
+                self.request_conflict_replan(f"running {lag:+.1f} s off schedule: {c}", c)
                 return
 
     @staticmethod
@@ -553,7 +582,7 @@ class FishAgent:
         elif not lost and self.state == LOST:
             self._set_state(self._before_lost, "link back")
             if self._before_lost in (RUNNING, HOLDING):
-                self.request_replan("link back")
+                self.request_replan("link back", urgent_at=-math.inf)
         return lost
 
     # ---- payloads --------------------------------------------------------

@@ -70,6 +70,7 @@ class World:
         self.grid = scenario.grid
         self.blocked = scenario.blocked
         self.t_s = 0.0
+        self.unix_start_s = unix_start_s  # the fleet clock (SYSTEM_TIME) at sim time 0
         self.steps = 0
         self.vehicles = {f.id: Vehicle(f, scenario, unix_start_s) for f in scenario.fish}
         self.tracks = [MovingObstacleTrack(m, self.grid.cell_m) for m in scenario.moving]
@@ -164,6 +165,7 @@ class World:
         """The ``--summary`` object (SPEC 7)."""
         return {
             "sim_time_s": round(self.t_s, 3),
+            "unix_start_s": round(self.unix_start_s, 3),
             "collisions": self.collisions,
             "fish": {
                 str(fid): {

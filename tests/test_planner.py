@@ -310,6 +310,21 @@ def test_reserved_cell_in_open_water_is_avoided_or_waited_for():
         assert (1, 3) not in r.cells
 
 
+def test_diagonal_step_past_a_reserved_side_cell_is_not_taken():
+    # the only short way from (0, 0) to (1, 1) is the diagonal; (0, 1) is held while the fish would
+    # pass the corner it shares with it, so the fish must wait for it (or go round by (1, 0), also held)
+    grid = np.zeros((2, 2), bool)
+    res = Reservations(intervals=(((0, 1), 0.0, 5.0), ((1, 0), 0.0, 5.0)), t0=0.0, sec_per_cell=1.0, wait_s=1.0)
+    for seed in range(5):
+        r = plan_path(grid, (0, 0), (1, 1), reservations=res, seed=seed, **FAST)
+        assert r.status == "ok"
+        assert_respects(r, res)
+        i = r.cells.index((1, 1))
+        assert r.cells[:i] == [(0, 0)] * i and r.times[i - 1] > 5.0  # waited at the start, then went
+    free = plan_path(grid, (0, 0), (1, 1), reservations=Reservations((((0, 1), 10.0, 15.0),)), seed=0, **FAST)
+    assert free.cells == [(0, 0), (1, 1)] and free.times == [0.0, pytest.approx(math.sqrt(2))]
+
+
 def test_reserved_goal_after_arrival_is_respected():
     # alone the fish would reach (0, 6) at t = 6 and stay; the goal is someone else's during [20, 25]
     res = Reservations(intervals=(((0, 6), 20.0, 25.0),), t0=0.0)

@@ -469,7 +469,7 @@ def test_sigint_stops_cleanly_and_writes_the_summary(emulator, tmp_path):
     os.killpg(emu.proc.popen.pid, signal.SIGINT)
     assert emu.proc.popen.wait(10) == 0
     data = json.loads(summary.read_text())
-    assert set(data) == {"sim_time_s", "collisions", "fish"} and data["fish"]["1"]["final_cell"] == [1, 1]
+    assert set(data) == {"sim_time_s", "unix_start_s", "collisions", "fish"} and data["fish"]["1"]["final_cell"] == [1, 1]
 
 
 def test_a_signing_fish_signs_its_telemetry_and_refuses_unsigned_commands(emulator, ground, tmp_path):

@@ -249,7 +249,7 @@ def test_summary_has_the_spec_7_shape(tmp_path):
     world = make_world(tmp_path, ONE_FISH)
     world.step(0.05)
     assert world.summary() == {
-        "sim_time_s": 0.05, "collisions": 0,
+        "sim_time_s": 0.05, "unix_start_s": 1_700_000_000.0, "collisions": 0,
         "fish": {"1": {"final_cell": [1, 1], "distance_m": 0.0, "items_reached": 0, "collisions": 0}},
     }
 

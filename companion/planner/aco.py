@@ -30,8 +30,10 @@ is discarded for the cycle.
 
 Time (space-time mode): the ant carries a clock, ``t += step_length * spc``
 (seconds per cell unit). A step into cell j is allowed only when j is free of
-reservations over ``[t_enter, t_enter + sqrt(2) * spc]`` (forever, for the
-goal, where the fish stays). When no step is allowed and a neighbour is held
+reservations over ``[t_leave, t_enter + sqrt(2) * spc]`` (forever, for the
+goal, where the fish stays); a diagonal step also needs its two side cells free
+while it is under way, ``[t_leave, t_enter]``: the fish passes their shared
+corner, and the fleet publishes those cells as swept (`companion.daemon`). When no step is allowed and a neighbour is held
 only by a reservation, the ant waits ``wait_s`` in its cell (if the cell stays
 free), so a fish can let another pass. A wait costs its time in L_k.
 """
@@ -55,6 +57,15 @@ def interval_free(res_ptr, res_lo, res_hi, cell, t_a, t_b):
         if res_lo[i] <= t_b and res_hi[i] >= t_a:
             return False
     return True
+
+
+@njit(cache=True, nogil=True)
+def _corners_free(res_ptr, res_lo, res_hi, cur, nxt, cols, t_a, t_b):
+    """A diagonal step cur -> nxt passes the corner it shares with the two side cells: both free over [t_a, t_b]."""
+    r0, c0 = cur // cols, cur % cols
+    r1, c1 = nxt // cols, nxt % cols
+    return interval_free(res_ptr, res_lo, res_hi, r0 * cols + c1, t_a, t_b) and interval_free(
+        res_ptr, res_lo, res_hi, r1 * cols + c0, t_a, t_b)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -87,7 +98,8 @@ def _ant_walk(
             if timed:
                 t_in = t + move_len[k] * spc
                 t_out = np.inf if nxt == goal else t_in + SQRT2 * spc
-                if not interval_free(res_ptr, res_lo, res_hi, nxt, t, t_out):
+                if not interval_free(res_ptr, res_lo, res_hi, nxt, t, t_out) or (
+                        move_len[k] > 1.0 and not _corners_free(res_ptr, res_lo, res_hi, cur, nxt, cols, t, t_in)):
                     held = True
                     continue
             w = eta_b[cur, k]
