@@ -1,10 +1,13 @@
 """``python -m companion.bench_fleet``: the 16-fish fleet measurement (issue #5), emulator + companion end to end.
 
 Runs ``config/scenarios/fleet16.toml`` (64 x 64, 16 fish whose routes cross)
-in the emulator at ``--speedup`` and one companion process for the whole
-fleet (``config/fleet16.toml``, rewritten to ephemeral ports under
-``--out``), listens to every plan on Zenoh, and reports from the emulator's
-ground truth (``--summary``) and the plans heard:
+in the emulator at ``--speedup`` and the companion for the whole fleet
+(``config/fleet16.toml``, rewritten to ephemeral ports under ``--out``): one
+process, or ``--processes K`` processes serving a share of the fish each
+(``--fish``; process k listens on its own endpoint and connects to those
+before it, as companions on K machines would). It listens to every plan on
+Zenoh, and reports from the emulator's ground truth (``--summary``) and the
+plans heard:
 
 * collisions (total and per fish) and whether every fish's final cell is its goal;
 * planning: the number of plans each fish computed (a re-timed plan, the same
@@ -14,13 +17,15 @@ ground truth (``--summary``) and the plans heard:
 * wall and simulated time.
 
 Writes ``bench-fleet.json``, ``plans.jsonl``, ``sitl.log``, ``companion.log``
-and ``sitl-summary.json`` under ``--out``. Exit code 0 only if every fish
+(``companion-k.log`` with several processes) and ``sitl-summary.json`` under
+``--out``; with collisions, the plan each colliding fish followed. Exit code 0 only if every fish
 arrived with zero collisions. Not part of the test suite (minutes of wall time).
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import queue
 import re
@@ -59,15 +64,22 @@ def _free_base(count: int) -> int:
     raise RuntimeError("no free port range for the emulator")
 
 
-def rewrite_config(text: str, cfg, base: int, listen: str) -> str:
-    """The fleet config with fish i on ``base + 10 (i - 1)``, Zenoh on ``listen``, the chart made absolute."""
+def rewrite_config(text: str, cfg, base: int, listen: str, connect: list[str] = ()) -> str:
+    """The fleet config with fish i on ``base + 10 (i - 1)``, Zenoh on ``listen`` (connecting to ``connect``),
+    the chart made absolute."""
     ids = iter([f.id for f in cfg.fish])
     text = re.sub(r'(?m)^connection\s*=\s*".*"', lambda m: f'connection = "tcp:127.0.0.1:{base + 10 * (next(ids) - 1)}"',
                   text)
     text = re.sub(r"(?m)^listen\s*=.*$", f'listen = ["{listen}"]', text)
+    text = re.sub(r"(?m)^connect\s*=.*$", "connect = [" + ", ".join(f'"{c}"' for c in connect) + "]", text)
     if cfg.chart is not None:
         text = re.sub(r'(?m)^chart\s*=.*$', f'chart = "{cfg.chart.resolve()}"', text)
     return text
+
+
+def split(ids: list[int], k: int) -> list[list[int]]:
+    """``ids`` dealt round-robin into ``k`` groups (so each process has fish of both directions)."""
+    return [ids[i::k] for i in range(k) if ids[i::k]]
 
 
 def computed(plans: list[dict]) -> list[dict]:
@@ -82,6 +94,41 @@ def computed(plans: list[dict]) -> list[dict]:
     return out
 
 
+def active_plan(plans: list[dict], fish: int, t: float) -> dict | None:
+    """The plan fish ``fish`` was following at fleet time ``t``: its highest seq stamped by then."""
+    mine = [p for p in plans if p["fish"] == fish and p["stamp"] <= t]
+    return max(mine, key=lambda p: p["seq"]) if mine else None
+
+
+def planned_cell(plan: dict, t: float) -> list[int]:
+    """The cell a plan has its fish in at fleet time ``t``."""
+    k = bisect.bisect_right(plan["times"], t) - 1
+    return plan["cells"][max(k, 0)]
+
+
+def explain_collisions(events: list[dict], plans: list[dict], unix_start_s: float) -> list[str]:
+    """One line per fish in each collision: the plan it followed, and where that plan had it then.
+
+    A fish far from its planned cell was off schedule; two fish in their
+    planned cells mean the plans themselves came too close.
+    """
+    lines = []
+    for ev in events:
+        if ev.get("event") != "collision":
+            continue
+        t = unix_start_s + ev["t"]
+        what = f"fish {ev['other']}" if ev["kind"] == "fish" else ev["kind"]
+        lines.append(f"  t={ev['t']:.1f} s: fish {ev['fish']} hit {what} at {ev['cell']}")
+        for fid in (ev["fish"], ev["other"]) if ev["kind"] == "fish" else (ev["fish"],):
+            p = active_plan(plans, fid, t)
+            if p is None:
+                lines.append(f"    fish {fid}: no plan yet")
+                continue
+            lines.append(f"    fish {fid}: plan {p['seq']} ({p['status']}, {t - p['stamp']:.1f} s old) "
+                         f"has it in {planned_cell(p, t)}")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m companion.bench_fleet", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO)
@@ -89,7 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=6.0, help="emulator speedup (default 6)")
     ap.add_argument("--timeout", type=float, default=600.0, help="wall seconds before giving up (default 600)")
     ap.add_argument("--out", default="bench-fleet-out", help="output directory (default bench-fleet-out/)")
+    ap.add_argument("--processes", type=int, default=1, metavar="K",
+                    help="companion processes, the fish dealt among them (default 1)")
     args = ap.parse_args(argv)
+    if args.processes < 1:
+        ap.error(f"--processes must be at least 1, not {args.processes}")
     try:
         cfg = load_fleet(args.config)
     except ConfigError as exc:
@@ -97,12 +148,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base, listen = _free_base(max(f.id for f in cfg.fish) + 1), f"tcp/127.0.0.1:{_free_port()}"
-    fleet_path = out / "fleet.toml"
-    fleet_path.write_text(rewrite_config(Path(args.config).read_text(), cfg, base, listen))
+    base = _free_base(max(f.id for f in cfg.fish) + 1)
+    groups = split(sorted(f.id for f in cfg.fish), args.processes)
+    endpoints = [f"tcp/127.0.0.1:{_free_port()}" for _ in groups]
+    companions = []  # (config path, fish ids or None for all, log path)
+    for k, group in enumerate(groups):
+        path = out / ("fleet.toml" if len(groups) == 1 else f"fleet-{k}.toml")
+        path.write_text(rewrite_config(Path(args.config).read_text(), cfg, base, endpoints[k], endpoints[:k]))
+        log_name = "companion.log" if len(groups) == 1 else f"companion-{k}.log"
+        companions.append((path, group if len(groups) > 1 else None, out / log_name))
     children: list[Child] = []
     try:
-        return _run(cfg, args, out, fleet_path, base, listen, children)
+        return _run(cfg, args, out, companions, base, endpoints, children)
     except RuntimeError as exc:
         print(f"bench_fleet: {exc}", file=sys.stderr)
         return 1
@@ -114,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             c.stop()
 
 
-def _run(cfg, args, out: Path, fleet_path: Path, base: int, listen: str, children: list) -> int:
+def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], children: list) -> int:
     import zenoh
 
     py = sys.executable
@@ -123,13 +180,16 @@ def _run(cfg, args, out: Path, fleet_path: Path, base: int, listen: str, childre
                               "--log", str(out / "sitl-log.jsonl")], out / "sitl.log")
     children.append(sitl)
     sitl.wait_for("shoal-sitl ready", READY_TIMEOUT_S)
-    comp = Child("companion", [py, "-m", "companion", "--config", str(fleet_path)], out / "companion.log")
-    children.append(comp)
-    comp.wait_for("companion ready", READY_TIMEOUT_S)
+    for path, group, log_path in companions:
+        fish = ["--fish", *map(str, group)] if group else []
+        comp = Child(log_path.stem, [py, "-m", "companion", "--config", str(path), *fish], log_path)
+        children.append(comp)
+    for comp in children[1:]:
+        comp.wait_for("companion ready", READY_TIMEOUT_S)
     goals = {f.id: f.goal for f in cfg.fish}
     plans: list[dict] = []
     latest: dict[int, dict] = {}
-    conf = busmod.zenoh_config("peer", (), [listen])
+    conf = busmod.zenoh_config("peer", (), endpoints)
     conf.insert_json5("listen/endpoints", "[]")
     t0 = time.monotonic()
     with zenoh.open(conf) as session:
@@ -151,7 +211,7 @@ def _run(cfg, args, out: Path, fleet_path: Path, base: int, listen: str, childre
                 if msg.fish not in latest or msg.data["seq"] > latest[msg.fish]["seq"]:
                     latest[msg.fish] = msg.data
             if any(c.popen.poll() is not None for c in children):
-                raise RuntimeError(f"a child process exited early; see {out}/sitl.log and {out}/companion.log")
+                raise RuntimeError(f"a child process exited early; see the logs in {out}/")
             if all(latest.get(f, {}).get("status") == "reached" for f in goals):
                 break
         b.close()
@@ -160,10 +220,10 @@ def _run(cfg, args, out: Path, fleet_path: Path, base: int, listen: str, childre
         c.stop()
     with open(out / "plans.jsonl", "w", encoding="utf-8") as f:
         f.writelines(json.dumps(p) + "\n" for p in plans)
-    return _report(out, goals, plans, latest, wall_s, args.speedup)
+    return _report(out, goals, plans, latest, wall_s, args.speedup, len(companions))
 
 
-def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float) -> int:
+def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, processes: int) -> int:
     summary_path = out / "sitl-summary.json"
     if not summary_path.exists():
         print(f"bench_fleet: the emulator wrote no summary ({summary_path})", file=sys.stderr)
@@ -185,14 +245,15 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float) -> i
             "distance_m": s.get("distance_m"),
         }
     report = {
-        "fish": len(goals), "speedup": speedup, "wall_s": round(wall_s, 1), "sim_time_s": truth["sim_time_s"],
+        "fish": len(goals), "speedup": speedup, "processes": processes, "wall_s": round(wall_s, 1), "sim_time_s": truth["sim_time_s"],
         "collisions": truth["collisions"], "all_arrived": all(v["arrived"] for v in per_fish.values()),
         "plans_heard": len(plans), "plans_computed": len(done),
         "planning_s_total": round(sum(v["planning_s"] for v in per_fish.values()), 3),
         "replans_total": sum(v["replans"] or 0 for v in per_fish.values()), "per_fish": per_fish,
     }
     (out / "bench-fleet.json").write_text(json.dumps(report, indent=1) + "\n")
-    print(f"bench_fleet: {report['fish']} fish, speedup {speedup:g}: {report['wall_s']:.0f} s wall, "
+    print(f"bench_fleet: {report['fish']} fish, speedup {speedup:g}, {processes} companion process"
+          f"{'es' if processes > 1 else ''}: {report['wall_s']:.0f} s wall, "
           f"{report['sim_time_s']:.0f} s simulated, {report['collisions']} collisions, "
           f"all arrived: {'yes' if report['all_arrived'] else 'NO'}")
     print(f"  plans heard {report['plans_heard']}, computed {report['plans_computed']}, "
@@ -203,6 +264,11 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float) -> i
         print(f"{fid:>4} {'yes' if v['arrived'] else 'NO':>7} {str(v['final_cell']):>9} {v['collisions']!s:>4} "
               f"{v['plans_computed']:>8} {v['retimed']:>7} {v['replans']!s:>7} {v['planning_s'] * 1e3:>8.1f} "
               f"{v['distance_m'] or float('nan'):>7.1f}")
+    if truth["collisions"]:
+        log_path = out / "sitl-log.jsonl"
+        events = [json.loads(line) for line in log_path.open(encoding="utf-8") if '"event"' in line]
+        print("collisions, with the plan each fish followed:")
+        print("\n".join(explain_collisions(events, plans, truth["unix_start_s"])))
     print(f"wrote {out}/bench-fleet.json, {out}/plans.jsonl")
     return 0 if report["all_arrived"] and report["collisions"] == 0 else 1
 

@@ -48,6 +48,10 @@ PLAN_REPEAT_S = 2.0
 STATUS_PERIOD_S = 5.0
 REACHED_RADIUS_CELLS = 0.5
 CLOSE_AHEAD_CELLS = 6
+# An obstacle found this close (cell centre to fish, in cells) on the track ahead stops the fish
+# (POSHOLD) at once, before the replan: at 0.8 m/s the fish would be in it before a new mission
+# reached the vehicle (a fish that turns at a waypoint may see a cell next to it only then).
+STOP_DISTANCE_CELLS = 2.0
 AGENT_RESTART_S = 2.0
 RESUME_DOWNLOAD_S = 10.0
 SONAR_MAX_YAW_RATE_DPS = 45.0  # pings taken while turning faster are not mapped
@@ -111,6 +115,7 @@ class FishAgent:
         self.sonar_skipped = 0
         self.mission_last_seq = 0
         self._before_lost = CONNECTING
+        self.stopped = False  # put in POSHOLD by the companion (its heartbeat may not say so yet)
 
     # ---- the loop ----------------------------------------------------------
 
@@ -288,8 +293,30 @@ class FishAgent:
         # close ahead, a cell next to the track counts too: a moving obstacle may step onto it
         close = {(r + dr, c + dc) for r, c in change.blocked for dr in (-1, 0, 1) for dc in (-1, 0, 1)}
         hit = near.intersection(ahead) | close.intersection(ahead[:CLOSE_AHEAD_CELLS])
-        if hit:
-            self.request_replan(f"obstacle at {sorted(map(list, hit))[0]} near the path", urgent_at=-math.inf)
+        if not hit:
+            return
+        reason = f"obstacle at {sorted(map(list, hit))[0]} near the path"
+        rc = self._position_rc()
+        nearest = min(change.blocked, key=lambda c: math.hypot(c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]))
+        if self.state == RUNNING and math.hypot(nearest[0] + 0.5 - rc[0], nearest[1] + 0.5 - rc[1]) <= STOP_DISTANCE_CELLS:
+            self._stop(f"obstacle at {list(nearest)} close ahead")
+            self.request_replan(reason, urgent_at=-math.inf, delay_s=0.0)
+        else:
+            self.request_replan(reason, urgent_at=-math.inf)
+
+    def _position_rc(self) -> tuple[float, float]:
+        """The fish's fractional (row, col)."""
+        p = self.link.state.position
+        return self.spec.ne_to_rc(*self.spec.latlon_to_ne(p.lat, p.lon))
+
+    def _stop(self, why: str) -> None:
+        """Stop the fish where it is (POSHOLD) until the next mission starts."""
+        try:
+            self.link.set_mode(MODE_POSHOLD)
+            self.stopped = True
+            self.log.warning("stopped: %s", why)
+        except LinkError as exc:
+            self.log.error("could not stop (%s): %s", why, exc)
 
     def _ingest_events(self) -> None:
         while True:
@@ -324,8 +351,10 @@ class FishAgent:
 
     # ---- planning --------------------------------------------------------
 
-    def request_replan(self, reason: str, now: float | None = None, urgent_at: float = math.inf) -> None:
-        """Debounced: the first trigger sets the time, later ones within the window join it.
+    def request_replan(self, reason: str, now: float | None = None, urgent_at: float = math.inf,
+                       delay_s: float | None = None) -> None:
+        """Debounced (``delay_s``, the replan debounce by default): the first trigger sets the time,
+        later ones within the window join it.
 
         ``urgent_at`` is the fleet time from which this replan may not be
         deferred by the rate limit (``-inf`` for an obstacle: at once). A later
@@ -334,7 +363,9 @@ class FishAgent:
         conflict.
         """
         now = time.monotonic() if now is None else now
-        due = now + (0.0 if reason == "start" else self.cfg.companion.replan_debounce_s)
+        if delay_s is None:
+            delay_s = 0.0 if reason == "start" else self.cfg.companion.replan_debounce_s
+        due = now + delay_s
         if self.replan_due is None:
             self.replan_due, self.replan_reason, self.replan_urgent_at = due, reason, urgent_at
         elif urgent_at < self.replan_urgent_at:
@@ -494,13 +525,15 @@ class FishAgent:
         if self.cfg.companion.arm and not st.armed:
             self.link.arm()
         self.link.set_current(1)
-        if st.custom_mode != MODE_AUTO:
+        if st.custom_mode != MODE_AUTO or self.stopped:
             self.link.set_mode_until_accepted(MODE_AUTO, time.monotonic() + MODE_RETRY_S)
+            self.stopped = False
         self.link.start_mission()
 
     def _hold(self, cell: Cell, why: str) -> None:
         try:
             self.link.set_mode(MODE_POSHOLD)
+            self.stopped = True
         except LinkError as exc:
             self.log.error("could not switch to POSHOLD: %s", exc)
         self.track = []
@@ -693,9 +726,16 @@ def _band(rc: tuple[float, float], cell: Cell, halfwidth: float) -> set[Cell]:
 
 
 def _clear_line(grid: np.ndarray, rc: tuple[float, float], cell: Cell, halfwidth: float = 0.25) -> bool:
-    """Whether a band of ``halfwidth`` cells around the segment from point ``rc`` to a cell centre is free."""
+    """Whether a band of ``halfwidth`` cells around the segment from point ``rc`` to a cell centre is free.
+
+    The cell that holds ``rc`` does not count: the fish is there, whatever the
+    map says (as the planner frees its start cell), and the way out is all
+    that matters.
+    """
     rows, cols = grid.shape
-    return all(0 <= r < rows and 0 <= c < cols and not grid[r, c] for r, c in _band(rc, cell, halfwidth))
+    here = (math.floor(rc[0]), math.floor(rc[1]))
+    return all(0 <= r < rows and 0 <= c < cols and not grid[r, c]
+               for r, c in _band(rc, cell, halfwidth) if (r, c) != here)
 
 
 def _distance_to_track(rc: tuple[float, float], track: list[Cell]) -> float:

@@ -2,11 +2,16 @@
 
 Each cell holds a log-odds of being blocked. A sonar return adds `HIT` to the
 cell where the beam stopped and `MISS` to every cell the beam crossed before
-it; a cell counts as blocked once its log-odds reaches `BLOCKED_AT`. So one
-stray return (+0.9) does not wall off a corridor, two do; and a cell that a
-moving obstacle left is cleared again by a few beams that pass through it
-(3.0 clamps to below 1.5 after four misses). Charted cells are blocked
-whatever the sonar says: the chart is the static truth the operator gave.
+it; a cell becomes blocked once its log-odds reaches `BLOCKED_AT` and free
+again only when it falls below `CLEAR_AT` (hysteresis: a wall just found does
+not flicker free with the next stray beam). So one stray return (+0.9) does not
+wall off a corridor, two do; and a cell that a moving obstacle left is cleared
+again by a few beams that pass through it (1.8 after two hits falls below 0.7
+after three misses, 3.0 after six). A beam that only grazes a cell, crossing
+less than `GRAZE_CELLS` of it, adds no miss there: with the pose a position
+message old, a beam that really stopped at the diagonal neighbour, or slipped
+past a corner, may seem to cross its edge. Charted cells are blocked whatever
+the sonar says: the chart is the static truth the operator gave.
 
 Sonar encoding (OBSTACLE_DISTANCE in MAV_FRAME_BODY_FRD, SPEC section 5;
 the emulator's `sitl.sonar` documents the same convention): sector i looks
@@ -29,6 +34,8 @@ from companion.grid import Cell, GridSpec, ray_cells
 HIT = 0.9
 MISS = -0.4
 BLOCKED_AT = 1.5
+CLEAR_AT = 0.7
+GRAZE_CELLS = 0.3  # a beam crossing less of a cell than this tells nothing about it
 LOGODDS_MIN, LOGODDS_MAX = -2.0, 3.0
 UINT16_MAX = 65535
 MAX_SECTORS = 72
@@ -195,10 +202,11 @@ class WorldView:
         for bearing, rng in zip(scan.bearings_deg, scan.ranges_m):
             length = (scan.max_range_m if rng is None else rng) / self.spec.cell_m
             hit_at = None if rng is None else length
-            for cell, t in ray_cells(row, col, math.radians(bearing), length + 1e-6):
-                if hit_at is not None and t >= hit_at - 1e-6:
-                    break
-                if cell != own:
+            crossed = [(cell, t) for cell, t in ray_cells(row, col, math.radians(bearing), length + 1e-6)
+                       if hit_at is None or t < hit_at - 1e-6]
+            ends = [t for _, t in crossed[1:]] + [length]
+            for (cell, t), t_out in zip(crossed, ends):
+                if cell != own and t_out - t >= GRAZE_CELLS:
                     delta[cell] = min(delta.get(cell, 0.0), MISS)
             if hit_at is not None:
                 end = self._hit_cell(row, col, bearing, hit_at)
@@ -236,7 +244,7 @@ class WorldView:
         for c in map(tuple, cleared):
             r, col = c
             if 0 <= r < self.spec.rows and 0 <= col < self.spec.cols:
-                delta[c] = min(0.0, BLOCKED_AT - 0.1 - self.logodds[r, col])
+                delta[c] = min(0.0, CLEAR_AT - 0.1 - self.logodds[r, col])
         return self._apply(delta, ignore, now)
 
     def _apply(self, delta: dict[Cell, float], ignore, now: float) -> Change:
@@ -247,7 +255,7 @@ class WorldView:
                 continue
             before = self._blocked[r, c]
             self.logodds[r, c] = min(max(self.logodds[r, c] + d, LOGODDS_MIN), LOGODDS_MAX)
-            blocked = self.logodds[r, c] >= BLOCKED_AT
+            blocked = self.logodds[r, c] >= (CLEAR_AT if before else BLOCKED_AT)
             if blocked != before:
                 self._blocked[r, c] = blocked
                 (change.blocked if blocked else change.cleared).add(cell)

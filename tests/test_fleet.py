@@ -125,3 +125,41 @@ def test_a_companion_serving_some_fish_ranks_the_others_by_the_fleet_config(tmp_
     assert (comp.fleet_state.priority(1), comp.fleet_state.priority(2)) == (5, 1)
     alone = Companion(full.select([1]), use_bus=False)
     assert alone.fleet_state.priority(2) == 2  # unknown fish: priority = id
+
+
+def test_bench_fleet_explains_a_collision_with_the_plans_followed():
+    from companion.bench_fleet import computed, explain_collisions
+
+    def plan(fish, seq, stamp, cells, times, status="planned"):
+        return {"fish": fish, "seq": seq, "stamp": stamp, "cells": cells, "times": times, "status": status,
+                "planner": {"elapsed_s": 0.1}}
+
+    plans = [plan(1, 1, 1000.0, [[0, 0], [0, 1], [0, 2]], [1000.0, 1001.0, 1002.0]),
+             plan(2, 1, 1000.0, [[1, 2], [0, 2]], [1000.0, 1003.0]),
+             plan(2, 2, 1003.5, [[0, 2]], [1003.5], status="reached")]  # stamped after the collision
+    events = [{"t": 2.5, "event": "collision", "fish": 1, "cell": [0, 2], "kind": "fish", "other": 2},
+              {"t": 2.6, "event": "mission_complete", "fish": 1}]
+    assert explain_collisions(events, plans, unix_start_s=1000.0) == [
+        "  t=2.5 s: fish 1 hit fish 2 at [0, 2]",
+        "    fish 1: plan 1 (planned, 2.5 s old) has it in [0, 2]",
+        "    fish 2: plan 1 (planned, 2.5 s old) has it in [1, 2]",
+    ]
+    # computed plans: fish 2's 'reached' is not a plan it computed
+    assert [(p["fish"], p["seq"]) for p in computed(plans)] == [(1, 1), (2, 1)]
+
+
+def test_bench_fleet_deals_fish_to_processes_and_rewrites_their_endpoints():
+    from companion.bench_fleet import rewrite_config, split
+
+    assert split(list(range(1, 8)), 3) == [[1, 4, 7], [2, 5], [3, 6]]
+    assert split([1, 2], 4) == [[1], [2]]
+    text = ('listen = ["tcp/127.0.0.1:7447"]\nconnect = []\n[[fish]]\nid = 1\nconnection = "tcp:127.0.0.1:5760"\n'
+            '[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:5780"\n')
+
+    class Cfg:
+        fish = [type("F", (), {"id": 1}), type("F", (), {"id": 3})]
+        chart = None
+
+    assert rewrite_config(text, Cfg, 9000, "tcp/127.0.0.1:1", ["tcp/127.0.0.1:2", "tcp/127.0.0.1:3"]) == (
+        'listen = ["tcp/127.0.0.1:1"]\nconnect = ["tcp/127.0.0.1:2", "tcp/127.0.0.1:3"]\n[[fish]]\nid = 1\n'
+        'connection = "tcp:127.0.0.1:9000"\n[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:9020"\n')

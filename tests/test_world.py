@@ -76,10 +76,22 @@ def test_a_blocked_cell_clears_after_enough_misses():
     for _ in range(4):  # 4 x 0.9 clamps to 3.0
         ping(world)
     assert world.logodds[2, 2] == pytest.approx(3.0)
-    for _ in range(3):  # 2.6, 2.2, 1.8: still blocked
+    for _ in range(5):  # 2.6, 2.2, 1.8, 1.4, 1.0: still blocked (it cleared below CLEAR_AT only)
         assert ping(world, EAST_FREE) == Change()
-    assert ping(world, EAST_FREE) == Change(cleared={(2, 2)})  # 1.4 < 1.5
+    assert ping(world, EAST_FREE) == Change(cleared={(2, 2)})  # 0.6 < 0.7
     assert not world.blocked.any()
+    assert ping(world) == Change(blocked={(2, 2)})  # 0.6 + 0.9 reaches BLOCKED_AT again
+
+
+def test_a_beam_that_grazes_a_cell_adds_no_miss_there():
+    world = WorldView(SPEC)
+    # from the centre of (2, 0), east-north-east (one row up per six columns): the beam leaves row 2
+    # at column 3.5 and runs out of range 0.21 cells into (1, 3), less than GRAZE_CELLS
+    bearing = 90.0 - math.degrees(math.atan2(1, 6))
+    world.integrate(Scan((bearing,), (None,), 3.25), FISH_N, FISH_E)
+    assert world.logodds[2, 1] == pytest.approx(MISS) and world.logodds[2, 2] == pytest.approx(MISS)
+    assert world.logodds[1, 3] == 0.0  # grazed
+    assert world.logodds[2, 3] == pytest.approx(MISS)
 
 
 def test_a_hit_explained_by_a_charted_cell_adds_nothing():
