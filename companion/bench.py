@@ -581,4 +581,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run the imported module's main, not this copy's: `companion.bench_replan` registers its
+    # benchmarks into `companion.bench`, which `python -m` would otherwise load a second time
+    from companion import bench as _bench
+
+    sys.exit(_bench.main())

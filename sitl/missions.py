@@ -30,6 +30,11 @@ is answered with MISSION_ITEM_INT and each legacy MISSION_REQUEST with
 MISSION_ITEM. Frames are reported by their non-INT numbers (3 for 6, 0 for 5,
 10 for 11), as ArduPilot does.
 
+The mission is stored as a tuple of `companion.mavlink.mission.MissionItem`, the
+value type the companion uploads; an item's sequence number is its index in the
+tuple. `MissionItem` rounds its floats to float32 as the wire does, so a
+download sends back exactly the values `check_item` stored.
+
 Only ``MAV_MISSION_TYPE_MISSION`` is served (others: MAV_MISSION_UNSUPPORTED), and
 messages whose target_system/target_component are not ours (or 0) are ignored.
 
@@ -42,10 +47,11 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from companion.grid import GridSpec
 from companion.mavlink import mavlink
+from companion.mavlink.mission import MissionItem
 
 REQUEST_RETRY_S = 0.5  # ask again for the expected item after this long without it
 UPLOAD_TIMEOUT_S = 8.0  # abandon an upload after this long without a valid item (ArduPilot: 8 s)
@@ -58,57 +64,11 @@ DO_COMMANDS = frozenset({mavlink.MAV_CMD_DO_CHANGE_SPEED})
 SUPPORTED_COMMANDS = NAV_COMMANDS | DO_COMMANDS
 MISSION_TYPE = mavlink.MAV_MISSION_TYPE_MISSION
 
-_ITEM_TYPES = ("MISSION_ITEM_INT", "MISSION_ITEM")
 
 
 class UploadState(enum.Enum):
     IDLE = "idle"
     RECEIVING = "receiving"
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One stored mission item; ``x``/``y`` are latitude/longitude in degrees * 1e7, ``z`` metres."""
-
-    seq: int
-    frame: int
-    command: int
-    x: int
-    y: int
-    z: float
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    autocontinue: int = 1
-
-    @property
-    def lat(self) -> float:
-        return self.x / 1e7
-
-    @property
-    def lon(self) -> float:
-        return self.y / 1e7
-
-    @property
-    def is_nav(self) -> bool:
-        return self.command in NAV_COMMANDS
-
-    def to_item_int(self, target_system: int, target_component: int, current: bool = False):
-        """This item as MISSION_ITEM_INT."""
-        return mavlink.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, int(current),
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            self.x, self.y, self.z, MISSION_TYPE,
-        )
-
-    def to_item(self, target_system: int, target_component: int, current: bool = False):
-        """This item as the legacy MISSION_ITEM (float degrees)."""
-        return mavlink.MAVLink_mission_item_message(
-            target_system, target_component, self.seq, self.frame, self.command, int(current),
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            self.lat, self.lon, self.z, MISSION_TYPE,
-        )
 
 
 @dataclass(frozen=True)
@@ -184,7 +144,7 @@ class MissionServer:
     Parameters
     ----------
     sysid, compid : this vehicle's MAVLink ids (messages for others are ignored).
-    home : the home item (seq 0); `set_home` moves it.
+    home : the home item (item 0); `set_home` moves it.
     area : where waypoints may lie; items outside get INVALID_PARAM5_X / PARAM6_Y.
     request_int : ask for items with MISSION_REQUEST_INT instead of MISSION_REQUEST.
     max_items : the largest count accepted (MAV_MISSION_NO_SPACE above it).
@@ -192,7 +152,7 @@ class MissionServer:
 
     Examples
     --------
-    >>> home = MissionItem(0, 0, 16, 0, 0, 0.0)
+    >>> home = MissionItem(frame=0, command=16, x=0, y=0, z=0.0)
     >>> srv = MissionServer(1, 1, home, Area(-1, 1, -1, 1))
     >>> count = mavlink.MAVLink_mission_count_message(1, 1, 2, 0)
     >>> [r.msg.get_type() for r in srv.handle(7, count, now_s=0.0).replies], srv.state
@@ -207,7 +167,7 @@ class MissionServer:
         self.request_int = request_int
         self.max_items = max_items
         self.upload_timeout_s = upload_timeout_s
-        self.items: tuple[MissionItem, ...] = (replace(home, seq=0),)
+        self.items: tuple[MissionItem, ...] = (home,)  # item i is seq i
         self.current_seq = 0  # reported as ``current`` on download; kept by the vehicle
         self._upload: _Upload | None = None
         self._finished: _Finished | None = None
@@ -222,8 +182,8 @@ class MissionServer:
 
     def set_home(self, lat: float, lon: float, alt_m: float) -> None:
         """Move home (item 0) to a position."""
-        home = MissionItem(0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT,
-                           round(lat * 1e7), round(lon * 1e7), alt_m)
+        home = MissionItem(frame=mavlink.MAV_FRAME_GLOBAL, command=mavlink.MAV_CMD_NAV_WAYPOINT,
+                           x=round(lat * 1e7), y=round(lon * 1e7), z=alt_m)
         self.items = (home,) + self.items[1:]
 
     # ------------------------------------------------------------------
@@ -340,10 +300,10 @@ class MissionServer:
         if not 0 <= msg.seq < len(self.items):
             return Outcome([self._ack(link, src, comp, mavlink.MAV_MISSION_INVALID_SEQUENCE)])
         item = self.items[msg.seq]
-        current = msg.seq == self.current_seq
+        current = int(msg.seq == self.current_seq)
         if msg.get_type() == "MISSION_REQUEST_INT":
-            return Outcome([Reply(link, item.to_item_int(src, comp, current))])
-        return Outcome([Reply(link, item.to_item(src, comp, current))])
+            return Outcome([Reply(link, item.to_msg(src, comp, msg.seq, current=current))])
+        return Outcome([Reply(link, legacy_item_msg(item, src, comp, msg.seq, current=current))])
 
     def _on_clear_all(self, link: int, msg, now_s: float) -> Outcome:
         if self._upload is not None and self._upload.link == link:
@@ -366,13 +326,14 @@ class MissionServer:
 
 
 def check_item(msg, area: Area) -> tuple[int, MissionItem | None]:
-    """Validate a MISSION_ITEM_INT or MISSION_ITEM; return (MAV_MISSION_RESULT, stored item or None).
+    """Validate a MISSION_ITEM_INT or MISSION_ITEM; return (MAV_MISSION_RESULT, item to store or None).
 
     Frames 0, 3, 5, 6, 10, 11 are accepted (and MAV_FRAME_MISSION for DO_
     commands); commands other than NAV_WAYPOINT and DO_CHANGE_SPEED are
     MAV_MISSION_UNSUPPORTED; a waypoint off the area or NaN is
     INVALID_PARAM5_X (latitude) or INVALID_PARAM6_Y (longitude). Item 0 (home)
-    is not position-checked: it is overwritten.
+    is not position-checked: it is overwritten. The item is stored with the
+    frame a download reports (`REPORTED_FRAME`); its seq is its index in the mission.
 
     >>> a = Area(33.0, 34.0, -119.0, -118.0)
     >>> ok = mavlink.MAVLink_mission_item_int_message(1, 1, 1, 6, 16, 0, 1, 0, 0, 0, 0, 338100000, -1183900000, -2.0)
@@ -395,13 +356,33 @@ def check_item(msg, area: Area) -> tuple[int, MissionItem | None]:
             return error, None
     finite = math.isfinite(lat) and math.isfinite(lon)
     item = MissionItem(
-        seq=msg.seq, frame=REPORTED_FRAME.get(msg.frame, msg.frame), command=msg.command,
+        frame=REPORTED_FRAME.get(msg.frame, msg.frame), command=msg.command,
         x=round(lat * 1e7) if finite else 0, y=round(lon * 1e7) if finite else 0,
         z=msg.z if math.isfinite(msg.z) else 0.0,
         param1=msg.param1, param2=msg.param2, param3=msg.param3, param4=msg.param4,
         autocontinue=msg.autocontinue,
     )
     return mavlink.MAV_MISSION_ACCEPTED, item
+
+
+def legacy_item_msg(item: MissionItem, target_system: int, target_component: int, seq: int, *, current: int = 0):
+    """A legacy MISSION_ITEM carrying ``item`` at ``seq``, with ``x``/``y`` in float degrees.
+
+    The counterpart of `MissionItem.to_msg` for a partner that asked with
+    MISSION_REQUEST. Like `check_item` reading a MISSION_ITEM, it scales ``x``/``y``
+    by 1e7 whatever the frame: the emulator holds only global positions and DO_
+    items. In float32, degrees keep a position to within about a metre.
+
+    >>> item = MissionItem(frame=3, command=16, x=332500000, y=-1187500000, z=-2.0)
+    >>> msg = legacy_item_msg(item, 255, 190, seq=1, current=1)
+    >>> msg.get_type(), msg.seq, msg.current, msg.x, msg.y
+    ('MISSION_ITEM', 1, 1, 33.25, -118.75)
+    """
+    return mavlink.MAVLink_mission_item_message(
+        target_system, target_component, seq, item.frame, item.command, current,
+        item.autocontinue, item.param1, item.param2, item.param3, item.param4,
+        item.lat, item.lon, item.z, MISSION_TYPE,
+    )  # fmt: skip
 
 
 def _position_error(lat: float, lon: float, z: float, area: Area) -> int:

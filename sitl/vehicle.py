@@ -41,7 +41,8 @@ import math
 from dataclasses import dataclass
 
 from companion.mavlink import ARDUSUB_MODES, AUTOPILOT_COMPONENT, MODE_AUTO, MODE_MANUAL, mavlink
-from sitl.missions import Area, MissionItem, MissionServer, Reply
+from companion.mavlink.mission import MissionItem
+from sitl.missions import NAV_COMMANDS, Area, MissionServer, Reply
 from sitl.params import Param, ParamTable
 from sitl.scenario import FishConfig, Scenario
 from sitl.sonar import obstacle_distance_message, scan
@@ -145,7 +146,7 @@ class Vehicle:
         self.distance_m = 0.0
         self.items_reached = 0
         area = Area.of_grid(self.grid, WAYPOINT_MARGIN_CELLS * self.grid.cell_m)
-        no_home = MissionItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0.0)
+        no_home = MissionItem(frame=M.MAV_FRAME_GLOBAL, command=M.MAV_CMD_NAV_WAYPOINT, x=0, y=0, z=0.0)
         self.mission = MissionServer(self.id, AUTOPILOT_COMPONENT, no_home, area,
                                      scenario.mission.request_int, scenario.mission.max_items,
                                      scenario.mission.upload_timeout_s)
@@ -242,7 +243,7 @@ class Vehicle:
         items = self.mission.items
         while self.run == MissionRun.ACTIVE and 0 < self.mission.current_seq < len(items):
             item = items[self.mission.current_seq]
-            if item.is_nav:
+            if item.command in NAV_COMMANDS:
                 return item
             self._apply_do(item)
             self._advance()
@@ -253,10 +254,12 @@ class Vehicle:
             self.cruise_mps = item.param2
 
     def _reached(self, item: MissionItem, target: tuple[float, float]) -> None:
+        """``item``, the current one (`_current_item`), is reached."""
+        seq = self.mission.current_seq
         self.items_reached += 1
-        self.send(M.MAVLink_mission_item_reached_message(item.seq))
-        self.statustext(f"Reached command #{item.seq}")
-        self.event("item_reached", seq=item.seq, cell=list(self.cell))
+        self.send(M.MAVLink_mission_item_reached_message(seq))
+        self.statustext(f"Reached command #{seq}")
+        self.event("item_reached", seq=seq, cell=list(self.cell))
         self.origin_ne = target
         if item.command == M.MAV_CMD_NAV_WAYPOINT and item.param1 > 0:
             self.hold_until_s = self.t_s + item.param1

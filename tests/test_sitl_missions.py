@@ -7,11 +7,11 @@ import math
 import pytest
 
 from companion.mavlink import mavlink
+from companion.mavlink.mission import MissionItem
 from sitl.missions import (
     REQUEST_RETRY_S,
     UPLOAD_TIMEOUT_S,
     Area,
-    MissionItem,
     MissionServer,
     UploadState,
 )
@@ -19,7 +19,7 @@ from sitl.missions import (
 M = mavlink
 GCS, GCS_COMP, LINK, OTHER_LINK = 255, 190, 1, 2
 AREA = Area(lat_min=33.0, lat_max=34.0, lon_min=-119.0, lon_max=-118.0)
-HOME = MissionItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 335000000, -1185000000, 0.0)
+HOME = MissionItem(frame=M.MAV_FRAME_GLOBAL, command=M.MAV_CMD_NAV_WAYPOINT, x=335000000, y=-1185000000, z=0.0)
 
 
 def stamp(msg, sysid: int = GCS, compid: int = GCS_COMP):
@@ -74,7 +74,7 @@ def test_upload_requests_each_item_with_legacy_requests_and_swaps_in_at_the_end(
     done = srv.handle(LINK, item_legacy(2, 33.6, -118.6), 0.3)
     assert kinds(done) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED, LINK)] and done.mission_changed
     assert srv.state is UploadState.IDLE
-    assert [(i.seq, i.frame, i.x, i.y) for i in srv.items] == [
+    assert [(seq, i.frame, i.x, i.y) for seq, i in enumerate(srv.items)] == [
         (0, 0, 335000000, -1185000000),  # home, not what was uploaded at seq 0
         (1, 3, 335000000, -1185000000),  # frame 6 stored (and reported) as 3
         (2, 3, 336000000, -1186000000),

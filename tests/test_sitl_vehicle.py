@@ -282,9 +282,10 @@ def test_do_change_speed_items_apply_on_the_way_and_a_trailing_one_completes_onc
     command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     command(v, M.MAV_CMD_MISSION_START)
     run(world, 0.5)
-    assert v.cruise_mps == 0.4 and v.pose.speed_mps <= 0.4
+    speed_1, speed_2 = np.float32(0.4), np.float32(0.6)  # stored items hold float32, as the wire carries
+    assert v.cruise_mps == speed_1 and v.pose.speed_mps <= speed_1
     run(world, 10.0)
-    assert v.run is MissionRun.COMPLETE and v.cruise_mps == 0.6
+    assert v.run is MissionRun.COMPLETE and v.cruise_mps == speed_2
     assert [e["event"] for e in world.events] == ["item_reached", "mission_complete"]
 
 

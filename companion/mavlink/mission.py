@@ -145,7 +145,8 @@ class MissionItem:
     ``x``/``y`` are latitude/longitude * 1e7 in global frames (metres * 1e4 in
     local ones), ``z`` is metres (negative below the surface for ArduSub).
     Floats are rounded to float32 on construction so that an item equals its
-    own round trip over the wire.
+    own round trip over the wire. The emulator (`sitl.missions`) stores its
+    mission as these too; on both sides an item's seq is its index in its mission.
 
     >>> item = MissionItem(frame=6, command=16, x=338103000, y=-1183939000, z=-1.7)
     >>> item.z == MissionItem.from_msg(item.to_msg(1, 1, seq=3)).z, item.lat
