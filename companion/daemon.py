@@ -38,6 +38,7 @@ from companion.mavlink.link import LinkError, VehicleLink
 from companion.mavlink.mission import MissionDownloadError, MissionItem, waypoint_items
 from companion.planner import PlanResult, plan_path
 from companion.planner.smoothing import segment_cells
+from companion.schedule import Schedule
 from companion.world import BadScan, Change, Scan, WorldView
 
 log = logging.getLogger("shoal.companion")
@@ -53,6 +54,9 @@ CLOSE_AHEAD_CELLS = 6
 # reached the vehicle (a fish that turns at a waypoint may see a cell next to it only then).
 STOP_DISTANCE_CELLS = 2.0
 AGENT_RESTART_S = 2.0
+# The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
+# at most this long (wall seconds): a fish that is offline does not keep the fleet in port.
+START_WAIT_S = 15.0
 RESUME_DOWNLOAD_S = 10.0
 SONAR_MAX_YAW_RATE_DPS = 45.0  # pings taken while turning faster are not mapped
 # Published tracks cover a band this wide either side of each segment: a fish tracks its line to
@@ -60,11 +64,14 @@ SONAR_MAX_YAW_RATE_DPS = 45.0  # pings taken while turning faster are not mapped
 TRACK_HALFWIDTH_CELLS = 0.35
 RECENT_OBSTACLE_S = 10.0  # fleet-clock seconds a newly seen obstacle keeps a one-cell berth
 # Plans are made with the full safety margin but a published plan is only replanned when another
-# eats more than this share of it: a fish that sets off 0.2 s late, or a neighbour re-timed by a
+# comes closer than this share of it: a fish that sets off 0.2 s late, or a neighbour re-timed by a
 # second, must not start a fleet-wide cascade of replans (which then hits the rate limit and
-# defers the replans that matter). What is left (half of 3 s = 1.2 m at 0.8 m/s) is still a
-# whole cell between the fish.
-CONFLICT_TOLERANCE = 0.5
+# defers the replans that matter).
+CONFLICT_TOLERANCE = 0.6
+# A fish more than this late or early (fleet seconds, measured on its waypoint schedule) republishes
+# its plan re-timed: with every fish within it of its published plan, plans that keep
+# CONFLICT_TOLERANCE x 3 s = 1.8 s apart keep the fish 0.8 s (0.64 m at 0.8 m/s) apart.
+RETIME_S = 0.5
 IMMINENT_CONFLICT_S = 20.0  # fleet seconds: a conflict closer than this is replanned whatever the rate
 MODE_RETRY_S = 60.0
 
@@ -98,6 +105,7 @@ class FishAgent:
         self.seq = int(time.time() * 1000)
         self.plan: dict | None = None
         self.track: list[Cell] = []  # cells the current mission sweeps (supercover of its segments)
+        self.schedule: Schedule | None = None  # when the fish should be at each waypoint of its mission
         self.events: queue.Queue = queue.Queue()  # (kind, payload) from the dispatcher
         self.replan_due: float | None = None
         self.replan_reason = ""
@@ -116,6 +124,7 @@ class FishAgent:
         self.mission_last_seq = 0
         self._before_lost = CONNECTING
         self.stopped = False  # put in POSHOLD by the companion (its heartbeat may not say so yet)
+        self.start_by: float | None = None  # waiting to plan the first route until then at most
 
     # ---- the loop ----------------------------------------------------------
 
@@ -186,6 +195,7 @@ class FishAgent:
                             {"algorithm": "resumed"}, [])
         self.mission_last_seq = len(items) - 1
         self.track, times = self._timed_track(result, self.link.fleet_time())
+        self._set_schedule(result, self.link.fleet_time(), 0.0)
         self.plan = self._plan_payload("planned", result, self.track, times)
         self._publish_plan()
         self._set_state(RUNNING, f"resumed the vehicle's mission at item {current} of {len(items) - 1}, "
@@ -203,10 +213,24 @@ class FishAgent:
 
     def _loop(self, stop: threading.Event) -> None:
         if not self._resume():
-            self.request_replan("start", now=0.0, urgent_at=-math.inf)
+            self.start_by = time.monotonic() + START_WAIT_S
+            waiting = self.fleet.waiting_for(self.fish.id)
+            if waiting:
+                self.log.info("first plan after those of fish %s", ", ".join(map(str, waiting)))
         while not stop.is_set():
             self.step(time.monotonic())
             stop.wait(TICK_S)
+
+    def _check_start(self, now: float) -> None:
+        """Plan the first route once every fish that outranks this one has a plan, or at `start_by`."""
+        waiting = self.fleet.waiting_for(self.fish.id)
+        if waiting and now < self.start_by:
+            return
+        if waiting:
+            self.log.warning("no plan from fish %s after %.0f s: planning without them",
+                             ", ".join(map(str, waiting)), START_WAIT_S)
+        self.start_by = None
+        self.request_replan("start", now=0.0, urgent_at=-math.inf)
 
     def step(self, now: float) -> None:
         """One tick: link health, sonar, fleet events, replanning, arrival, pose."""
@@ -214,6 +238,8 @@ class FishAgent:
             return
         self._ingest_sonar()
         self._ingest_events()
+        if self.start_by is not None:
+            self._check_start(now)
         if self.state == RUNNING:
             self._check_progress()
         if self.replan_due is not None and now >= self.replan_due:
@@ -435,6 +461,26 @@ class FishAgent:
                       len(result.waypoints), result.elapsed_s * 1e3) if result.ok else None
         return result
 
+    def _waypoint_times(self, result: PlanResult, t0: float) -> tuple[dict[Cell, float], dict[Cell, float]]:
+        """When the fish arrives at and leaves each waypoint (fleet clock; they differ by a planned wait)."""
+        if result.times:
+            first = {c: result.times[i] for i, c in reversed(list(enumerate(result.cells)))}
+            last = {c: result.times[i] for i, c in enumerate(result.cells)}
+            return first, last
+        wps = result.waypoints
+        first, last, t = {}, {}, t0
+        for i, c in enumerate(wps):
+            if i:
+                t += math.dist(wps[i - 1], c) * self.sec_per_cell
+            first[c] = last[c] = t
+        return first, last
+
+    def _set_schedule(self, result: PlanResult, t0: float, late: float) -> None:
+        """The waypoint schedule the fish's lag is measured against (`companion.schedule`)."""
+        first, last = self._waypoint_times(result, t0)
+        self.schedule = Schedule([((c[0] + 0.5, c[1] + 0.5), first[c] + late, last[c] + late)
+                                  for c in result.waypoints])
+
     def _timed_track(self, result: PlanResult, t0: float) -> tuple[list[Cell], list[float]]:
         """The cells the fish sweeps along its waypoints, and when it enters each (fleet clock).
 
@@ -444,15 +490,7 @@ class FishAgent:
         waypoint (waits included); without, the fish leaves at t0 at its speed.
         """
         wps = result.waypoints
-        if result.times:
-            first = {c: result.times[i] for i, c in reversed(list(enumerate(result.cells)))}
-            last = {c: result.times[i] for i, c in enumerate(result.cells)}
-        else:
-            first, last, t = {}, {}, t0
-            for i, c in enumerate(wps):
-                if i:
-                    t += math.dist(wps[i - 1], c) * self.sec_per_cell
-                first[c] = last[c] = t
+        first, last = self._waypoint_times(result, t0)
         cells, times = [wps[0]], [first[wps[0]]]
         for a, b in zip(wps, wps[1:]):
             ta, tb = last[a], first[b]
@@ -507,9 +545,9 @@ class FishAgent:
         self.track, times = self._timed_track(result, now)
         # the route was timed from when planning began; the fish sets off only now, after the
         # upload (seconds of fleet time at a speedup), so publish when it will really be where
-        late = now - times[0]
-        if late > 0:
-            times = [t + late for t in times]
+        late = max(now - times[0], 0.0)
+        times = [t + late for t in times]
+        self._set_schedule(result, now, late)
         self.plan = self._plan_payload("planned", result, self.track, times)
         self._publish_plan()
         self._set_state(RUNNING, f"plan {self.seq}: {len(waypoints)} waypoints")
@@ -565,7 +603,7 @@ class FishAgent:
             self.request_replan(f"off path by {off * self.spec.cell_m:.1f} m at {list(cell)}", urgent_at=-math.inf)
 
     def _check_schedule(self) -> None:
-        """Republish the plan shifted in time when the fish runs late or early by half the margin.
+        """Republish the plan shifted in time when the fish runs late or early by `RETIME_S`.
 
         The vehicle slows in turns and meets currents, so its real schedule
         drifts from the planned one; the fleet reserves against what is published.
@@ -574,11 +612,10 @@ class FishAgent:
         cell = self.cell()
         cells, times = self.plan["cells"], self.plan["times"]
         k = self._track_index(cell, cells)
-        lag = now - times[k]
-        # entry times are per cell, so the fish is anywhere up to one cell time past times[k]
-        slack = self.cfg.companion.safety_margin_s / 2 + 0.5 * self.sec_per_cell
-        if abs(lag) <= slack or k + 1 >= len(cells):
+        lag = self.schedule.lag(self._position_rc(), now)
+        if abs(lag) <= RETIME_S or k + 1 >= len(cells):
             return
+        self.schedule.shifted(lag)
         self.seq += 1
         self.plan = {**self.plan, "seq": self.seq, "stamp": now,
                      "cells": cells[k:], "times": [t + lag for t in times[k:]]}

@@ -8,6 +8,10 @@ each becomes a reservation ``(cell, times[k] - m, times[k+1] + m)``.
 Conflicts (SPEC section 6): two fish in the same cell at overlapping
 (widened) times, or two fish swapping adjacent cells in the same interval.
 
+Start in priority order: a fish plans its first route once every fish that
+outranks it has published one (prioritised planning, as in Silver's
+cooperative A*), so the fleet's first plans need no replans among themselves.
+
 Fleet rule: a fish plans around the plans of every fish with a higher
 priority (lower number first, ties by lower id) and around every fish that
 is not moving (holding, no path, reached, or a lost fish's last plan until it
@@ -137,6 +141,14 @@ class FleetState:
                 return False
             peer.plan = plan
             return True
+
+    def waiting_for(self, fish: int) -> list[int]:
+        """The fleet's fish that outrank ``fish`` and have published no plan yet (in priority order)."""
+        with self._lock:
+            ahead = [f for f in self._priorities
+                     if outranks(self.priority(f), f, self.priority(fish), fish)
+                     and (f not in self.peers or self.peers[f].plan is None)]
+        return sorted(ahead, key=lambda f: (self.priority(f), f))
 
     def latest_plan(self, fish: int) -> dict | None:
         with self._lock:

@@ -65,7 +65,6 @@ SUPPORTED_COMMANDS = NAV_COMMANDS | DO_COMMANDS
 MISSION_TYPE = mavlink.MAV_MISSION_TYPE_MISSION
 
 
-
 class UploadState(enum.Enum):
     IDLE = "idle"
     RECEIVING = "receiving"

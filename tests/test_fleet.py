@@ -163,3 +163,14 @@ def test_bench_fleet_deals_fish_to_processes_and_rewrites_their_endpoints():
     assert rewrite_config(text, Cfg, 9000, "tcp/127.0.0.1:1", ["tcp/127.0.0.1:2", "tcp/127.0.0.1:3"]) == (
         'listen = ["tcp/127.0.0.1:1"]\nconnect = ["tcp/127.0.0.1:2", "tcp/127.0.0.1:3"]\n[[fish]]\nid = 1\n'
         'connection = "tcp:127.0.0.1:9000"\n[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:9020"\n')
+
+
+def test_a_fish_waits_for_the_first_plans_of_the_fish_that_outrank_it():
+    state = FleetState({1: 1, 2: 1, 3: 0, 4: 1}, release_after_s=30.0)  # fish 3 has priority 0: first
+    assert state.waiting_for(3) == []
+    assert state.waiting_for(1) == [3]
+    assert state.waiting_for(4) == [3, 1, 2]
+    state.update_plan(plan(3, [[0, 0]], [0.0]))
+    state.update_plan(plan(2, [[0, 1]], [0.0]))
+    assert state.waiting_for(4) == [1]
+    assert state.waiting_for(1) == []

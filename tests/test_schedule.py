@@ -1,0 +1,45 @@
+"""The waypoint schedule a fish's lag is measured on (companion.schedule), by hand."""
+
+import pytest
+
+from companion.schedule import Schedule
+
+# east 4 cells (4 s), hold 2 s, south 4 cells (4 s), then back west along row 4.5
+ROUTE = [((0.5, 0.5), 0.0, 0.0), ((0.5, 4.5), 4.0, 6.0), ((4.5, 4.5), 10.0, 10.0), ((4.5, 0.5), 14.0, 14.0)]
+
+
+def test_lag_is_measured_along_the_segment_between_departure_and_arrival():
+    s = Schedule(ROUTE)
+    assert s.lag((0.5, 1.5), now=1.0) == 0.0
+    assert s.lag((0.5, 1.6), now=1.0) == pytest.approx(-0.1)  # a tenth of a cell ahead: early
+    assert s.lag((0.7, 3.5), now=3.5) == pytest.approx(0.5)  # off the line, projected on it
+
+
+def test_a_hold_window_is_on_time_throughout_and_early_or_late_outside_it():
+    s = Schedule(ROUTE)
+    assert s.lag((0.5, 4.5), now=3.0) == pytest.approx(-1.0)  # arrived a second early
+    assert s.lag((0.5, 4.5), now=5.9) == 0.0
+    assert s.lag((0.5, 4.5), now=7.0) == pytest.approx(1.0)  # should have left at 6
+
+
+def test_the_segment_pointer_only_moves_forward():
+    s = Schedule(ROUTE)
+    assert s.lag((4.5, 2.5), now=12.0) == 0.0  # on the last leg
+    # a point of the first leg (due at 2 s): a search over every leg would call the fish 10 s late;
+    # the pointer stays on the last leg, where the point projects halfway (due at 12 s)
+    assert s.lag((0.5, 2.5), now=12.0) == 0.0
+    assert s.k == 2
+
+
+def test_shifted_moves_every_time():
+    s = Schedule(ROUTE)
+    s.shifted(1.5)
+    assert s.stops[1] == ((0.5, 4.5), 5.5, 7.5)
+    assert s.lag((0.5, 2.5), now=3.5) == 0.0
+
+
+def test_a_single_stop_is_a_window():
+    s = Schedule([((2.5, 2.5), 5.0, 8.0)])
+    assert (s.lag((2.5, 2.5), 4.0), s.lag((2.5, 2.5), 6.0), s.lag((2.5, 2.5), 9.0)) == (-1.0, 0.0, 1.0)
+    with pytest.raises(ValueError):
+        Schedule([])
