@@ -20,6 +20,9 @@ Writes ``bench-fleet.json``, ``plans.jsonl``, ``sitl.log``, ``companion.log``
 (``companion-k.log`` with several processes) and ``sitl-summary.json`` under
 ``--out``; with collisions, the plan each colliding fish followed. Exit code 0 only if every fish
 arrived with zero collisions. Not part of the test suite (minutes of wall time).
+
+``shoal bench`` runs it once at ``--speedup 2`` as its ``fleet`` benchmark
+(SPEC section 8's fleet row, and a table per fish).
 """
 
 from __future__ import annotations
@@ -30,11 +33,14 @@ import json
 import queue
 import re
 import socket
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from companion import bus as busmod
+from companion.bench import SPEC_TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, register
 from companion.config import ConfigError, load_fleet
 from companion.demo import READY_TIMEOUT_S, Child
 
@@ -133,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m companion.bench_fleet", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO)
     ap.add_argument("--config", default=DEFAULT_CONFIG)
-    ap.add_argument("--speedup", type=float, default=6.0, help="emulator speedup (default 6)")
+    ap.add_argument("--speedup", type=float, default=2.0, help="emulator speedup (default 2)")
     ap.add_argument("--timeout", type=float, default=600.0, help="wall seconds before giving up (default 600)")
     ap.add_argument("--out", default="bench-fleet-out", help="output directory (default bench-fleet-out/)")
     ap.add_argument("--processes", type=int, default=1, metavar="K",
@@ -271,6 +277,50 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
         print("\n".join(explain_collisions(events, plans, truth["unix_start_s"])))
     print(f"wrote {out}/bench-fleet.json, {out}/plans.jsonl")
     return 0 if report["all_arrived"] and report["collisions"] == 0 else 1
+
+
+BENCH_SPEEDUP = 2.0
+
+
+def fleet_work(opts: BenchOptions) -> int:
+    return 1
+
+
+def run_fleet(opts: BenchOptions, progress: Progress) -> BenchOutput:
+    """One fleet run in a child process (``python -m companion.bench_fleet``), as `shoal bench`'s ``fleet``."""
+    progress.step(f"16 fish on 64 x 64 at speedup {BENCH_SPEEDUP:g} (~80 s)", n=0)
+    with tempfile.TemporaryDirectory(prefix="shoal-bench-fleet-") as tmp:
+        proc = subprocess.run([sys.executable, "-m", "companion.bench_fleet", "--speedup", str(BENCH_SPEEDUP),
+                               "--out", tmp], capture_output=True, text=True)
+        path = Path(tmp) / "bench-fleet.json"
+        report = json.loads(path.read_text()) if path.exists() else None
+    progress.step(n=1)
+    what, target = SPEC_TARGETS[9]
+    if report is None:
+        tail = " ".join((proc.stderr or proc.stdout).strip().splitlines()[-2:])
+        return BenchOutput([], [Target(what, target, f"run failed (exit {proc.returncode}): {tail}", False)])
+    table = Table("fleet16", f"16 fish on 64 x 64 (emulator at speedup {BENCH_SPEEDUP:g}, one companion process)",
+                  ["fish", "arrived", "collisions", "replans", "plans computed", "re-timed", "planning (ms)",
+                   "swum (m)"])
+    per_fish = report["per_fish"]
+    for fid, v in per_fish.items():
+        table.rows.append([fid, "yes" if v["arrived"] else "NO", v["collisions"], v["replans"], v["plans_computed"],
+                           v["retimed"], f"{v['planning_s'] * 1e3:.0f}", f"{v['distance_m'] or float('nan'):.1f}"])
+    replans = [v["replans"] or 0 for v in per_fish.values()]
+    arrived = sum(v["arrived"] for v in per_fish.values())
+    table.notes.append(f"config/scenarios/fleet16.toml with config/fleet16.toml; {report['wall_s']:.0f} s wall, "
+                       f"{report['sim_time_s']:.0f} s simulated; collisions from the emulator's summary; planning "
+                       f"is the sum of the planner's time over each fish's computed plans (re-timed plans are "
+                       f"republished without planning).")
+    measured = (f"{report['collisions']} collisions, {arrived}/{len(per_fish)} arrived; total planning "
+                f"{report['planning_s_total']:.2f} s over {report['plans_computed']} plans; replans per fish "
+                f"{min(replans)}-{max(replans)} (speedup {BENCH_SPEEDUP:g}, one run)")
+    passed = report["all_arrived"] and report["collisions"] == 0
+    return BenchOutput([table], [Target(what, target, measured, passed)])
+
+
+register(Benchmark("fleet", "16 fish on 64 x 64: emulator + companion, collisions and planning",
+                   fleet_work, run_fleet))
 
 
 if __name__ == "__main__":
