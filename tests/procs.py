@@ -87,6 +87,15 @@ class Proc:
             f"(exit code {self.popen.poll()}); output:\n" + "\n".join(self.lines[-60:])
         )
 
+    def wait_count(self, text: str, count: int, timeout_s: float = 60.0) -> None:
+        """Block until ``count`` output lines contain ``text``; raise with the output so far on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while sum(text in line for line in self.lines) < count:
+            if time.monotonic() >= deadline:
+                raise AssertionError(f"{self.name}: {text!r} seen {sum(text in ln for ln in self.lines)} times, "
+                                     f"not {count}, within {timeout_s} s; output:\n" + "\n".join(self.lines[-60:]))
+            time.sleep(0.1)
+
     def output(self) -> str:
         return "\n".join(self.lines)
 

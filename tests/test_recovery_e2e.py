@@ -127,7 +127,8 @@ def test_killed_peer_restarts_and_rejoins_the_fleet(tmp_path):
         n_samples = len(run.recorder.samples)
         again = restart_fish_3(run)
         wait_alive(alive, key3, "PUT", 20.0)
-        for comp in run.companions[:2]:
+        for comp in run.companions[:2]:  # each peer sees the new token in its own time
+            comp.wait_count("fish 3 joined the bus", 2, 10.0)
             assert sum("fish 3 joined the bus" in ln for ln in comp.lines) == 2, comp.output()[-3000:]
         try:
             run.recorder.wait_until(lambda r: any(k.endswith("/fish/3/plan") for k, _ in r.samples[n_samples:]),
