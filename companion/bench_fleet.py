@@ -40,7 +40,16 @@ import time
 from pathlib import Path
 
 from companion import bus as busmod
-from companion.bench import SPEC_TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, register
+from companion.bench import (
+    SPEC_TARGETS,
+    Benchmark,
+    BenchOptions,
+    BenchOutput,
+    Progress,
+    Table,
+    Target,
+    register,
+)
 from companion.config import ConfigError, load_fleet
 from companion.demo import READY_TIMEOUT_S, Child
 
@@ -77,7 +86,9 @@ def rewrite_config(text: str, cfg, base: int, listen: str, connect: list[str] = 
     text = re.sub(r'(?m)^connection\s*=\s*".*"', lambda m: f'connection = "tcp:127.0.0.1:{base + 10 * (next(ids) - 1)}"',
                   text)
     text = re.sub(r"(?m)^listen\s*=.*$", f'listen = ["{listen}"]', text)
-    text = re.sub(r"(?m)^connect\s*=.*$", "connect = [" + ", ".join(f'"{c}"' for c in connect) + "]", text)
+    text, n = re.subn(r"(?m)^connect\s*=.*$", "connect = [" + ", ".join(f'"{c}"' for c in connect) + "]", text)
+    if n != 1:
+        raise ConfigError(f"the fleet config needs exactly one [zenoh] connect = [...] line to rewrite, not {n}")
     if cfg.chart is not None:
         text = re.sub(r'(?m)^chart\s*=.*$', f'chart = "{cfg.chart.resolve()}"', text)
     return text
@@ -118,10 +129,14 @@ def explain_collisions(events: list[dict], plans: list[dict], unix_start_s: floa
     A fish far from its planned cell was off schedule; two fish in their
     planned cells mean the plans themselves came too close.
     """
-    lines = []
+    lines, seen = [], set()
     for ev in events:
         if ev.get("event") != "collision":
             continue
+        pair = (ev["t"], frozenset((ev["fish"], ev.get("other"))) if ev["kind"] == "fish" else ev["fish"])
+        if pair in seen:  # the emulator reports a contact between two fish once for each
+            continue
+        seen.add(pair)
         t = unix_start_s + ev["t"]
         what = f"fish {ev['other']}" if ev["kind"] == "fish" else ev["kind"]
         lines.append(f"  t={ev['t']:.1f} s: fish {ev['fish']} hit {what} at {ev['cell']}")
@@ -160,7 +175,12 @@ def main(argv: list[str] | None = None) -> int:
     companions = []  # (config path, fish ids or None for all, log path)
     for k, group in enumerate(groups):
         path = out / ("fleet.toml" if len(groups) == 1 else f"fleet-{k}.toml")
-        path.write_text(rewrite_config(Path(args.config).read_text(), cfg, base, endpoints[k], endpoints[:k]))
+        try:
+            text = rewrite_config(Path(args.config).read_text(), cfg, base, endpoints[k], endpoints[:k])
+        except ConfigError as exc:
+            print(f"bench_fleet: {args.config}: {exc}", file=sys.stderr)
+            return 2
+        path.write_text(text)
         log_name = "companion.log" if len(groups) == 1 else f"companion-{k}.log"
         companions.append((path, group if len(groups) > 1 else None, out / log_name))
     children: list[Child] = []
@@ -291,7 +311,7 @@ def run_fleet(opts: BenchOptions, progress: Progress) -> BenchOutput:
     progress.step(f"16 fish on 64 x 64 at speedup {BENCH_SPEEDUP:g} (~80 s)", n=0)
     with tempfile.TemporaryDirectory(prefix="shoal-bench-fleet-") as tmp:
         proc = subprocess.run([sys.executable, "-m", "companion.bench_fleet", "--speedup", str(BENCH_SPEEDUP),
-                               "--out", tmp], capture_output=True, text=True)
+                               "--out", tmp], capture_output=True, text=True, check=False)
         path = Path(tmp) / "bench-fleet.json"
         report = json.loads(path.read_text()) if path.exists() else None
     progress.step(n=1)

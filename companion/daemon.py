@@ -9,7 +9,8 @@ Data flow, per fish (one thread each)::
 A dispatcher thread drains the bus inbox into the shared `FleetState` and
 hands other fish's obstacle reports and conflicting plans to the agents.
 
-Agent states: CONNECTING -> WAITING_POSITION -> (plan) -> RUNNING <-> replan
+Agent states: CONNECTING -> WAITING_POSITION -> (the first plans of the fish that
+outrank it, at most `START_WAIT_S`; then plan) -> RUNNING <-> replan
 -> REACHED; HOLDING when there is no path (replans when the map changes);
 LOST while the vehicle is silent (resynchronises when it is back).
 """
@@ -68,11 +69,14 @@ RECENT_OBSTACLE_S = 10.0  # fleet-clock seconds a newly seen obstacle keeps a on
 # second, must not start a fleet-wide cascade of replans (which then hits the rate limit and
 # defers the replans that matter).
 CONFLICT_TOLERANCE = 0.6
-# A fish more than this late or early (fleet seconds, measured on its waypoint schedule) republishes
-# its plan re-timed: with every fish within it of its published plan, plans that keep
-# CONFLICT_TOLERANCE x 3 s = 1.8 s apart keep the fish 0.8 s (0.64 m at 0.8 m/s) apart.
-RETIME_S = 0.5
+# A fish more than this share of the safety margin late or early (measured on its waypoint
+# schedule) republishes its plan re-timed: with every fish within it of its published plan, plans
+# that keep CONFLICT_TOLERANCE of the margin apart keep the fish 0.6 - 2/6 = 0.27 margins apart
+# (0.8 s, 0.64 m at 0.8 m/s, for the default 3 s).
+RETIME_SHARE = 1 / 6
+RETIME_MIN_S = 0.1
 IMMINENT_CONFLICT_S = 20.0  # fleet seconds: a conflict closer than this is replanned whatever the rate
+URGENT_REPLAN_FACTOR = 2  # even urgent replans wait beyond this many times max_replans_per_min (a loop)
 MODE_RETRY_S = 60.0
 
 CONNECTING = "connecting"
@@ -187,8 +191,7 @@ class FishAgent:
             return False
         here = self.cell()
         route = [here] + [c for c in cells if c != here]
-        n, e = self.spec.latlon_to_ne(st.position.lat, st.position.lon)
-        if not _clear_line(self.world.blocked, self.spec.ne_to_rc(n, e), route[min(1, len(route) - 1)]) or any(
+        if not _clear_line(self.world.blocked, self._position_rc(), route[min(1, len(route) - 1)]) or any(
                 not _clear_line(self.world.blocked, (a[0] + 0.5, a[1] + 0.5), b) for a, b in zip(route[1:], route[2:])):
             return False
         result = PlanResult("ok", route, path_length(route), route, path_length(route), -1, [], 0.0, None,
@@ -212,6 +215,7 @@ class FishAgent:
         return False
 
     def _loop(self, stop: threading.Event) -> None:
+        self.start_by = None
         if not self._resume():
             self.start_by = time.monotonic() + START_WAIT_S
             waiting = self.fleet.waiting_for(self.fish.id)
@@ -222,9 +226,16 @@ class FishAgent:
             stop.wait(TICK_S)
 
     def _check_start(self, now: float) -> None:
-        """Plan the first route once every fish that outranks this one has a plan, or at `start_by`."""
+        """Plan the first route once every fish that outranks this one has a plan.
+
+        After `START_WAIT_S` only the fish that are up (heard from, on the bus)
+        are waited for, `START_WAIT_S` longer: one fish offline must not make all
+        the others time out together and plan at once.
+        """
         waiting = self.fleet.waiting_for(self.fish.id)
         if waiting and now < self.start_by:
+            return
+        if waiting and now < self.start_by + START_WAIT_S and self.fleet.waiting_for(self.fish.id, live_only=True):
             return
         if waiting:
             self.log.warning("no plan from fish %s after %.0f s: planning without them",
@@ -311,7 +322,7 @@ class FishAgent:
         if change.cleared:
             self.log.info("%s: cells cleared %s", source, sorted(map(list, change.cleared)))
         if self.state == HOLDING:
-            self.request_replan("map changed", urgent_at=-math.inf)
+            self.request_replan("map changed")  # the fish is still: the rate limit may pace these
             return
         n = self.cfg.companion.obstacle_near_path_cells
         near = {(r + dr, c + dc) for r, c in change.blocked for dr in range(-n, n + 1) for dc in range(-n, n + 1)}
@@ -323,9 +334,11 @@ class FishAgent:
             return
         reason = f"obstacle at {sorted(map(list, hit))[0]} near the path"
         rc = self._position_rc()
-        nearest = min(change.blocked, key=lambda c: math.hypot(c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]))
-        if self.state == RUNNING and math.hypot(nearest[0] + 0.5 - rc[0], nearest[1] + 0.5 - rc[1]) <= STOP_DISTANCE_CELLS:
-            self._stop(f"obstacle at {list(nearest)} close ahead")
+        on_track = change.blocked.intersection(ahead[1:])  # ahead[0] is where the fish is
+        danger = min((c for c in on_track if math.hypot(c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]) <= STOP_DISTANCE_CELLS),
+                     default=None)
+        if self.state == RUNNING and danger is not None:
+            self._stop(f"obstacle at {list(danger)} close ahead")
             self.request_replan(reason, urgent_at=-math.inf, delay_s=0.0)
         else:
             self.request_replan(reason, urgent_at=-math.inf)
@@ -394,8 +407,9 @@ class FishAgent:
         due = now + delay_s
         if self.replan_due is None:
             self.replan_due, self.replan_reason, self.replan_urgent_at = due, reason, urgent_at
-        elif urgent_at < self.replan_urgent_at:
-            self.replan_due = min(self.replan_due, due)
+            return
+        self.replan_due = min(self.replan_due, due)
+        if urgent_at < self.replan_urgent_at:
             self.replan_reason, self.replan_urgent_at = reason, urgent_at
 
     def request_conflict_replan(self, reason: str, conflict) -> None:
@@ -411,7 +425,8 @@ class FishAgent:
         now = time.monotonic()
         while self.recent_replans and now - self.recent_replans[0] > 60.0:
             self.recent_replans.popleft()
-        if len(self.recent_replans) >= self.cfg.companion.max_replans_per_min and not urgent:
+        limit = self.cfg.companion.max_replans_per_min
+        if len(self.recent_replans) >= (URGENT_REPLAN_FACTOR * limit if urgent else limit):
             self.log.warning("replan (%s) deferred: %d replans in the last minute", reason, len(self.recent_replans))
             self.request_replan(reason, now=now + 1.0, urgent_at=self.replan_urgent_at)
             return
@@ -509,10 +524,9 @@ class FishAgent:
 
     def _execute(self, result: PlanResult) -> None:
         waypoints = result.waypoints[1:]  # the fish is in the first one
-        n, e = self.spec.latlon_to_ne(self.link.state.position.lat, self.link.state.position.lon)
         if _hold_times(result.cells, result.times, result.waypoints[:1])[0] > 0:
             waypoints = result.waypoints  # it must wait where it is: a waypoint there carries the hold
-        elif not _clear_line(self.world.blocked, self.spec.ne_to_rc(n, e), waypoints[0]):
+        elif not _clear_line(self.world.blocked, self._position_rc(), waypoints[0]):
             # the plan's first segment starts at the cell centre; from where the fish really is,
             # the straight line to the next waypoint would touch a blocked cell
             waypoints = result.waypoints
@@ -525,20 +539,20 @@ class FishAgent:
         if not upload.ok:
             self.log.error("upload of %d items failed: %s after %.0f ms", len(items), upload.error,
                            upload.elapsed_s * 1e3)
-            self.request_replan("upload failed", now=time.monotonic() + 1.0)
+            self.request_replan("upload failed", now=time.monotonic() + 1.0,
+                                urgent_at=-math.inf if self.stopped else math.inf)
             return
         self.log.info("uploaded %d items in %.0f ms (%d retries)", len(items), upload.elapsed_s * 1e3,
                       upload.retries)
-        pos = self.link.state.position
-        if not _clear_line(self.world.blocked, self.spec.ne_to_rc(*self.spec.latlon_to_ne(pos.lat, pos.lon)),
-                           waypoints[0]):
+        if not _clear_line(self.world.blocked, self._position_rc(), waypoints[0]):
             # the fish swam on during the upload and the new first segment is no longer clear from there
             self.request_replan("moved during the upload", now=time.monotonic(), urgent_at=-math.inf)
         try:
             self._start_mission()
         except LinkError as exc:  # CommandRejected and CommandTimeout too
             self.log.error("could not start the mission: %s", exc)
-            self.request_replan("mission start failed", now=time.monotonic() + 1.0)
+            self.request_replan("mission start failed", now=time.monotonic() + 1.0,
+                                urgent_at=-math.inf if self.stopped else math.inf)
             return
         self.mission_last_seq = len(items) - 1
         now = self.link.fleet_time()
@@ -603,7 +617,7 @@ class FishAgent:
             self.request_replan(f"off path by {off * self.spec.cell_m:.1f} m at {list(cell)}", urgent_at=-math.inf)
 
     def _check_schedule(self) -> None:
-        """Republish the plan shifted in time when the fish runs late or early by `RETIME_S`.
+        """Republish the plan shifted in time when the fish runs late or early by `RETIME_SHARE` of the margin.
 
         The vehicle slows in turns and meets currents, so its real schedule
         drifts from the planned one; the fleet reserves against what is published.
@@ -613,7 +627,7 @@ class FishAgent:
         cells, times = self.plan["cells"], self.plan["times"]
         k = self._track_index(cell, cells)
         lag = self.schedule.lag(self._position_rc(), now)
-        if abs(lag) <= RETIME_S or k + 1 >= len(cells):
+        if abs(lag) <= max(RETIME_SHARE * self.cfg.companion.safety_margin_s, RETIME_MIN_S) or k + 1 >= len(cells):
             return
         self.schedule.shifted(lag)
         self.seq += 1

@@ -142,12 +142,14 @@ class FleetState:
             peer.plan = plan
             return True
 
-    def waiting_for(self, fish: int) -> list[int]:
-        """The fleet's fish that outrank ``fish`` and have published no plan yet (in priority order)."""
+    def waiting_for(self, fish: int, live_only: bool = False) -> list[int]:
+        """The fleet's fish that outrank ``fish`` and have published no plan yet (in priority order);
+        ``live_only``: only those heard from (a pose or a plan) and not gone from the bus."""
         with self._lock:
             ahead = [f for f in self._priorities
                      if outranks(self.priority(f), f, self.priority(fish), fish)
-                     and (f not in self.peers or self.peers[f].plan is None)]
+                     and (f not in self.peers or self.peers[f].plan is None)
+                     and (not live_only or (f in self.peers and self.peers[f].alive))]
         return sorted(ahead, key=lambda f: (self.priority(f), f))
 
     def latest_plan(self, fish: int) -> dict | None:

@@ -206,12 +206,12 @@ class WorldView:
                        if hit_at is None or t < hit_at - 1e-6]
             ends = [t for _, t in crossed[1:]] + [length]
             for (cell, t), t_out in zip(crossed, ends):
-                if cell != own and t_out - t >= GRAZE_CELLS:
-                    delta[cell] = min(delta.get(cell, 0.0), MISS)
+                if cell != own and t_out - t >= GRAZE_CELLS and delta.get(cell) != HIT:
+                    delta[cell] = MISS  # a hit outweighs a miss from another beam of the same ping
             if hit_at is not None:
                 end = self._hit_cell(row, col, bearing, hit_at)
                 if end is not None and end != own:
-                    delta[end] = HIT  # a hit outweighs a miss from another beam of the same ping
+                    delta[end] = HIT
         return self._apply(delta, ignore | {own}, now)
 
     def _hit_cell(self, row: float, col: float, bearing_deg: float, dist_cells: float) -> Cell | None:

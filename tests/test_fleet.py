@@ -174,3 +174,12 @@ def test_a_fish_waits_for_the_first_plans_of_the_fish_that_outrank_it():
     state.update_plan(plan(2, [[0, 1]], [0.0]))
     assert state.waiting_for(4) == [1]
     assert state.waiting_for(1) == []
+
+
+def test_after_the_wait_a_fish_waits_only_for_the_fish_that_are_up():
+    state = FleetState({1: 1, 2: 2, 3: 3}, release_after_s=30.0)
+    state.update_pose({"fish": 2, "row": 0, "col": 0})  # fish 2 is up; fish 1 never came
+    assert state.waiting_for(3) == [1, 2]
+    assert state.waiting_for(3, live_only=True) == [2]
+    state.set_alive(2, False)
+    assert state.waiting_for(3, live_only=True) == []

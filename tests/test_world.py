@@ -201,3 +201,11 @@ def test_a_cell_another_fish_saw_clear_again_clears_here_too():
     change = w.add_reported([], cleared=[(2, 3)])
     assert change.cleared == {(2, 3)} and not w.blocked[2, 3]
     assert w.add_reported([], cleared=[(9, 9)]).cleared == set()  # off the grid: ignored
+
+
+def test_a_hit_outweighs_a_miss_from_another_beam_of_the_same_ping():
+    world = WorldView(SPEC)
+    both = Scan(bearings_deg=(90.0, 90.0), ranges_m=(1.5, None), max_range_m=5.0)  # hit (2, 2), then pass it
+    world.integrate(both, FISH_N, FISH_E)
+    assert world.logodds[2, 2] == pytest.approx(HIT)
+    assert world.logodds[2, 1] == pytest.approx(MISS) and world.logodds[2, 3] == pytest.approx(MISS)

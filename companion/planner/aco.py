@@ -99,7 +99,8 @@ def _ant_walk(
                 t_in = t + move_len[k] * spc
                 t_out = np.inf if nxt == goal else t_in + SQRT2 * spc
                 if not interval_free(res_ptr, res_lo, res_hi, nxt, t, t_out) or (
-                        move_len[k] > 1.0 and not _corners_free(res_ptr, res_lo, res_hi, cur, nxt, cols, t, t_in)):
+                        move_len[k] > 1.0
+                        and not _corners_free(res_ptr, res_lo, res_hi, cur, nxt, cols, t, t_in)):
                     held = True
                     continue
             w = eta_b[cur, k]
