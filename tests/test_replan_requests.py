@@ -1,0 +1,65 @@
+"""The companion's replan requests (companion.daemon.FishAgent): debounce, urgency and the rate limit.
+
+Pure logic on one agent built from config/fleet.toml; the link, planner and bus
+are never touched (replan() is stubbed where the rate limit lets one through).
+"""
+
+import math
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.config import load_fleet
+from companion.daemon import URGENT_REPLAN_FACTOR, FishAgent
+from companion.fleet import FleetState
+
+CONFIG = Path(__file__).resolve().parent.parent / "config" / "fleet.toml"
+
+
+@pytest.fixture
+def agent():
+    cfg = load_fleet(CONFIG)
+    return FishAgent(cfg, cfg.fish[0], None, FleetState({f.id: f.priority for f in cfg.fish}, 30.0), bus=None)
+
+
+def test_triggers_in_the_debounce_window_join_the_first(agent):
+    debounce = agent.cfg.companion.replan_debounce_s
+    agent.request_replan("vertex conflict", now=100.0, urgent_at=500.0)
+    agent.request_replan("running late", now=100.05)
+    assert (agent.replan_due, agent.replan_reason, agent.replan_urgent_at) == (100.0 + debounce, "vertex conflict", 500.0)
+
+
+def test_a_more_urgent_trigger_brings_its_reason_and_urgency(agent):
+    agent.request_replan("vertex conflict", now=100.0, urgent_at=500.0)
+    agent.request_replan("obstacle at [3, 4] near the path", now=100.02, urgent_at=-math.inf)
+    assert agent.replan_reason == "obstacle at [3, 4] near the path" and agent.replan_urgent_at == -math.inf
+    assert agent.replan_due == 100.0 + agent.cfg.companion.replan_debounce_s  # still the first trigger's time
+
+
+def test_a_zero_delay_trigger_brings_the_replan_forward(agent):
+    agent.request_replan("obstacle", now=100.0, urgent_at=-math.inf)
+    agent.request_replan("obstacle close ahead", now=100.01, urgent_at=-math.inf, delay_s=0.0)
+    assert agent.replan_due == 100.01
+
+
+def _fill(agent, n, now):
+    agent.recent_replans.extend([now - 1.0] * n)
+
+
+def test_the_rate_limit_defers_what_is_not_urgent_and_lets_urgent_replans_through(agent, monkeypatch):
+    limit = agent.cfg.companion.max_replans_per_min
+    ran = []
+    monkeypatch.setattr(agent, "cell", lambda: (0, 0))
+    monkeypatch.setattr(agent, "_plan", lambda start: ran.append(start))  # returns None: the agent would hold
+    monkeypatch.setattr(agent, "_hold", lambda cell, why: None)
+    now = time.monotonic()
+    _fill(agent, limit, now)
+    agent.replan("vertex conflict", urgent=False)
+    assert ran == [] and agent.replan_reason == "vertex conflict" and agent.replan_due > now  # deferred a second
+    agent.replan_due = None
+    agent.replan("obstacle at [1, 1] near the path", urgent=True)
+    assert ran == [(0, 0)]
+    _fill(agent, URGENT_REPLAN_FACTOR * limit - len(agent.recent_replans), now)
+    agent.replan("obstacle at [1, 2] near the path", urgent=True)
+    assert ran == [(0, 0)]  # a loop: even urgent replans wait beyond twice the limit
