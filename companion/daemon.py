@@ -50,10 +50,14 @@ PLAN_REPEAT_S = 2.0
 STATUS_PERIOD_S = 5.0
 REACHED_RADIUS_CELLS = 0.5
 CLOSE_AHEAD_CELLS = 6
-# An obstacle found this close (cell centre to fish, in cells) on the track ahead stops the fish
+# An obstacle found this close (cell centre to fish, in cells) in front of the fish stops the fish
 # (POSHOLD) at once, before the replan: at 0.8 m/s the fish would be in it before a new mission
 # reached the vehicle (a fish that turns at a waypoint may see a cell next to it only then).
 STOP_DISTANCE_CELLS = 2.0
+# A stopped fish watches this long (fleet seconds) before it replans: the sonar needs a few pings
+# to tell a moving obstacle (cells that clear behind it) from a still one and to fit its velocity;
+# replanning at once plans round a shuttle as if it stood still.
+STOP_OBSERVE_S = 1.5
 AGENT_RESTART_S = 2.0
 # The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
 # at most this long (wall seconds): a fish that is offline does not keep the fleet in port.
@@ -129,6 +133,7 @@ class FishAgent:
         self._before_lost = CONNECTING
         self.stopped = False  # put in POSHOLD by the companion (its heartbeat may not say so yet)
         self.start_by: float | None = None  # waiting to plan the first route until then at most
+        self.observe_until = 0.0  # monotonic: a stopped fish replans only after watching until then
 
     # ---- the loop ----------------------------------------------------------
 
@@ -253,7 +258,7 @@ class FishAgent:
             self._check_start(now)
         if self.state == RUNNING:
             self._check_progress()
-        if self.replan_due is not None and now >= self.replan_due:
+        if self.replan_due is not None and now >= max(self.replan_due, self.observe_until):
             self.replan_due = None
             self.replan(self.replan_reason, urgent=self.link.fleet_time() >= self.replan_urgent_at)
         if self.plan is not None and self.bus is not None and now - self._last_plan_put >= PLAN_REPEAT_S:
@@ -334,9 +339,14 @@ class FishAgent:
             return
         reason = f"obstacle at {sorted(map(list, hit))[0]} near the path"
         rc = self._position_rc()
-        on_track = change.blocked.intersection(ahead[1:])  # ahead[0] is where the fish is
-        danger = min((c for c in on_track if math.hypot(c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]) <= STOP_DISTANCE_CELLS),
-                     default=None)
+        # in front of the fish: on its side of the line through it, square to its way along the track
+        # (a moving obstacle beside the track may step onto it; one behind the fish is no danger)
+        nxt = ahead[min(2, len(ahead) - 1)] if ahead else self.cell()
+        way = (nxt[0] + 0.5 - rc[0], nxt[1] + 0.5 - rc[1])
+        danger = min((c for c in change.blocked
+                      if math.hypot(c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]) <= STOP_DISTANCE_CELLS
+                      and (c[0] + 0.5 - rc[0]) * way[0] + (c[1] + 0.5 - rc[1]) * way[1] > 0.0),
+                     key=lambda c: math.hypot(c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]), default=None)
         if self.state == RUNNING and danger is not None:
             self._stop(f"obstacle at {list(danger)} close ahead")
             self.request_replan(reason, urgent_at=-math.inf, delay_s=0.0)
@@ -353,7 +363,8 @@ class FishAgent:
         try:
             self.link.set_mode(MODE_POSHOLD)
             self.stopped = True
-            self.log.warning("stopped: %s", why)
+            self.observe_until = time.monotonic() + STOP_OBSERVE_S / max(self.link.clock.rate, 1e-3)
+            self.log.warning("stopped: %s; watching %.1f s before the replan", why, STOP_OBSERVE_S)
         except LinkError as exc:
             self.log.error("could not stop (%s): %s", why, exc)
 
