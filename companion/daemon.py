@@ -202,8 +202,9 @@ class FishAgent:
         result = PlanResult("ok", route, path_length(route), route, path_length(route), -1, [], 0.0, None,
                             {"algorithm": "resumed"}, [])
         self.mission_last_seq = len(items) - 1
-        self.track, times = self._timed_track(result, self.link.fleet_time())
-        self._set_schedule(result, self.link.fleet_time(), 0.0)
+        first, last = self._waypoint_times(result, self.link.fleet_time())
+        self.track, times = self._timed_track(result, first, last)
+        self.schedule = _schedule(result, first, last, 0.0)
         self.plan = self._plan_payload("planned", result, self.track, times)
         self._publish_plan()
         self._set_state(RUNNING, f"resumed the vehicle's mission at item {current} of {len(items) - 1}, "
@@ -343,12 +344,13 @@ class FishAgent:
         # (a moving obstacle beside the track may step onto it; one behind the fish is no danger)
         nxt = ahead[min(2, len(ahead) - 1)] if ahead else self.cell()
         way = (nxt[0] + 0.5 - rc[0], nxt[1] + 0.5 - rc[1])
-        danger = min((c for c in change.blocked
-                      if math.hypot(c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]) <= STOP_DISTANCE_CELLS
-                      and (c[0] + 0.5 - rc[0]) * way[0] + (c[1] + 0.5 - rc[1]) * way[1] > 0.0),
-                     key=lambda c: math.hypot(c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]), default=None)
-        if self.state == RUNNING and danger is not None:
-            self._stop(f"obstacle at {list(danger)} close ahead")
+        def offset(c: Cell) -> tuple[float, float]:
+            return c[0] + 0.5 - rc[0], c[1] + 0.5 - rc[1]
+
+        in_front = [c for c in change.blocked if offset(c)[0] * way[0] + offset(c)[1] * way[1] > 0.0]
+        nearest = min(in_front, key=lambda c: math.hypot(*offset(c)), default=None)
+        if self.state == RUNNING and nearest is not None and math.hypot(*offset(nearest)) <= STOP_DISTANCE_CELLS:
+            self._stop(f"obstacle at {list(nearest)} close ahead")
             self.request_replan(reason, urgent_at=-math.inf, delay_s=0.0)
         else:
             self.request_replan(reason, urgent_at=-math.inf)
@@ -501,22 +503,17 @@ class FishAgent:
             first[c] = last[c] = t
         return first, last
 
-    def _set_schedule(self, result: PlanResult, t0: float, late: float) -> None:
-        """The waypoint schedule the fish's lag is measured against (`companion.schedule`)."""
-        first, last = self._waypoint_times(result, t0)
-        self.schedule = Schedule([((c[0] + 0.5, c[1] + 0.5), first[c] + late, last[c] + late)
-                                  for c in result.waypoints])
-
-    def _timed_track(self, result: PlanResult, t0: float) -> tuple[list[Cell], list[float]]:
+    def _timed_track(self, result: PlanResult, first: dict[Cell, float],
+                     last: dict[Cell, float]) -> tuple[list[Cell], list[float]]:
         """The cells the fish sweeps along its waypoints, and when it enters each (fleet clock).
 
         The fish swims the straight segments between waypoints, not the grid
         path, so this (not ``result.cells``) is what the fleet must keep clear.
         With reservations the planner's times give arrival and departure at each
-        waypoint (waits included); without, the fish leaves at t0 at its speed.
+        waypoint (waits included); without, the fish leaves at t0 at its speed
+        (``first``/``last``: `_waypoint_times`).
         """
         wps = result.waypoints
-        first, last = self._waypoint_times(result, t0)
         cells, times = [wps[0]], [first[wps[0]]]
         for a, b in zip(wps, wps[1:]):
             ta, tb = last[a], first[b]
@@ -567,21 +564,18 @@ class FishAgent:
             return
         self.mission_last_seq = len(items) - 1
         now = self.link.fleet_time()
-        self.track, times = self._timed_track(result, now)
+        first, last = self._waypoint_times(result, now)
+        self.track, times = self._timed_track(result, first, last)
         # the route was timed from when planning began; the fish sets off only now, after the
         # upload (seconds of fleet time at a speedup), so publish when it will really be where
         late = max(now - times[0], 0.0)
         times = [t + late for t in times]
-        self._set_schedule(result, now, late)
+        self.schedule = _schedule(result, first, last, late)
         self.plan = self._plan_payload("planned", result, self.track, times)
         self._publish_plan()
         self._set_state(RUNNING, f"plan {self.seq}: {len(waypoints)} waypoints")
         if late > 0:
-            for other in self.fleet.plans_to_respect(self.fish.id):
-                c = first_conflict(self.plan, other, self._check_margin())
-                if c is not None:
-                    self.request_conflict_replan(f"set off {late:.1f} s after planning: {c}", c)
-                    return
+            self._replan_if_conflicting(f"set off {late:.1f} s after planning")
 
     def _start_mission(self) -> None:
         st = self.link.state
@@ -645,10 +639,14 @@ class FishAgent:
         self.plan = {**self.plan, "seq": self.seq, "stamp": now,
                      "cells": cells[k:], "times": [t + lag for t in times[k:]]}
         self._publish_plan()
+        self._replan_if_conflicting(f"running {lag:+.1f} s off schedule")
+
+    def _replan_if_conflicting(self, why: str) -> None:
+        """After this fish's own plan moved in time: replan if it now conflicts with a plan it respects."""
         for other in self.fleet.plans_to_respect(self.fish.id):
             c = first_conflict(self.plan, other, self._check_margin())
             if c is not None:
-                self.request_conflict_replan(f"running {lag:+.1f} s off schedule: {c}", c)
+                self.request_conflict_replan(f"{why}: {c}", c)
                 return
 
     @staticmethod
@@ -785,6 +783,11 @@ def _band(rc: tuple[float, float], cell: Cell, halfwidth: float) -> set[Cell]:
     for side in (-1.0, 0.0, 1.0):
         out.update(c for c, _ in ray_cells(rc[0] + side * pr, rc[1] - side * pc, bearing, length))
     return out
+
+
+def _schedule(result: PlanResult, first: dict[Cell, float], last: dict[Cell, float], late: float) -> Schedule:
+    """The waypoint schedule the fish's lag is measured against (`companion.schedule`), ``late`` seconds on."""
+    return Schedule([((c[0] + 0.5, c[1] + 0.5), first[c] + late, last[c] + late) for c in result.waypoints])
 
 
 def _clear_line(grid: np.ndarray, rc: tuple[float, float], cell: Cell, halfwidth: float = 0.25) -> bool:
