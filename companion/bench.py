@@ -480,6 +480,7 @@ register(Benchmark("planner", "adaptive vs basic ACO vs A* on seeded random maps
 
 import companion.bench_replan  # noqa: E402,F401  registers "replan" and "upload" (it imports register from here)
 import companion.bench_fleet  # noqa: E402,F401  registers "fleet"
+import companion.bench_moving  # noqa: E402,F401  registers "moving"
 
 
 # --------------------------------------------------------------------------

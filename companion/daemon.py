@@ -58,6 +58,15 @@ STOP_DISTANCE_CELLS = 2.0
 # to tell a moving obstacle (cells that clear behind it) from a still one and to fit its velocity;
 # replanning at once plans round a shuttle as if it stood still.
 STOP_OBSERVE_S = 1.5
+# Moving obstacles are planned round with a berth of a cell and their speed known to 50 %
+# (`WorldView.predicted_reservations`); where that seals the way, with only the cells they are
+# predicted in and their speed known to this share.
+TIGHT_SPEED_ERROR = 0.25
+TIGHT_PAD_CELLS = 0.25
+# A fish whose cell a moving obstacle is predicted in this soon (fleet s) does not stop for it
+# (it would wait to be hit): it replans at once, out of the obstacle's way.
+GET_AWAY_S = 6.0
+MOVING_CHECK_S = 1.0  # fleet s between checks of the plan ahead against the moving obstacles' predictions
 AGENT_RESTART_S = 2.0
 # The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
 # at most this long (wall seconds): a fish that is offline does not keep the fleet in port.
@@ -133,7 +142,9 @@ class FishAgent:
         self._before_lost = CONNECTING
         self.stopped = False  # put in POSHOLD by the companion (its heartbeat may not say so yet)
         self.start_by: float | None = None  # waiting to plan the first route until then at most
-        self.observe_until = 0.0  # monotonic: a stopped fish replans only after watching until then
+        self.observe_until = 0.0  # fleet time: a stopped fish replans only after watching until then
+        self.planned_round_moving = True  # the plan keeps out of moving obstacles' predicted cells
+        self._last_moving_check = 0.0  # fleet time
 
     # ---- the loop ----------------------------------------------------------
 
@@ -259,7 +270,8 @@ class FishAgent:
             self._check_start(now)
         if self.state == RUNNING:
             self._check_progress()
-        if self.replan_due is not None and now >= max(self.replan_due, self.observe_until):
+            self._check_moving()
+        if self.replan_due is not None and now >= self.replan_due and self.link.fleet_time() >= self.observe_until:
             self.replan_due = None
             self.replan(self.replan_reason, urgent=self.link.fleet_time() >= self.replan_urgent_at)
         if self.plan is not None and self.bus is not None and now - self._last_plan_put >= PLAN_REPEAT_S:
@@ -337,6 +349,9 @@ class FishAgent:
         close = {(r + dr, c + dc) for r, c in change.blocked for dr in (-1, 0, 1) for dc in (-1, 0, 1)}
         hit = near.intersection(ahead) | close.intersection(ahead[:CLOSE_AHEAD_CELLS])
         if not hit:
+            crossing = self._moving_crossing() if change.blocked else None
+            if crossing is not None:
+                self.request_replan(f"moving obstacle across the path at {list(crossing)}", urgent_at=-math.inf)
             return
         reason = f"obstacle at {sorted(map(list, hit))[0]} near the path"
         rc = self._position_rc()
@@ -350,10 +365,61 @@ class FishAgent:
         in_front = [c for c in change.blocked if offset(c)[0] * way[0] + offset(c)[1] * way[1] > 0.0]
         nearest = min(in_front, key=lambda c: math.hypot(*offset(c)), default=None)
         if self.state == RUNNING and nearest is not None and math.hypot(*offset(nearest)) <= STOP_DISTANCE_CELLS:
+            if self._in_the_way():
+                # stopping here would wait for it: get out of its way instead, at once
+                self.log.warning("moving obstacle heading for the fish at %s: replanning at once", list(self.cell()))
+                self.request_replan(reason, urgent_at=-math.inf, delay_s=0.0)
+                return
             self._stop(f"obstacle at {list(nearest)} close ahead")
             self.request_replan(reason, urgent_at=-math.inf, delay_s=0.0)
         else:
             self.request_replan(reason, urgent_at=-math.inf)
+
+    def _tight_prediction(self, t0: float) -> list[tuple[Cell, float, float]]:
+        """The cells moving obstacles are predicted in, without a berth (`WorldView.predicted_reservations`)."""
+        return self.world.predicted_reservations(t0, berth=0, speed_error=TIGHT_SPEED_ERROR,
+                                                 pad_cells=TIGHT_PAD_CELLS)
+
+    def _in_the_way(self) -> bool:
+        """Whether a moving obstacle is predicted in the fish's cell within `GET_AWAY_S`."""
+        t0, here = self.link.fleet_time(), self.cell()
+        return any(c == here and lo <= t0 + GET_AWAY_S for c, lo, _ in self._tight_prediction(t0))
+
+    def _check_moving(self) -> None:
+        """Every `MOVING_CHECK_S`: replan when a moving obstacle's prediction now crosses the plan ahead.
+
+        Its reach widens while it is out of sight, and a new sighting moves it;
+        a plan made when the planner had to drop the moving obstacles (no way
+        round them) is left alone until the map changes.
+        """
+        t = self.link.fleet_time()
+        if t - self._last_moving_check < MOVING_CHECK_S or self.replan_due is not None or not self.planned_round_moving:
+            return
+        self._last_moving_check = t
+        crossing = self._moving_crossing()
+        if crossing is not None:
+            self.request_replan(f"moving obstacle across the path at {list(crossing)}", urgent_at=-math.inf,
+                                delay_s=0.0)
+
+    def _moving_crossing(self) -> Cell | None:
+        """The first cell of the plan ahead where a moving obstacle is predicted while the fish is there."""
+        if self.plan is None or self.state != RUNNING:
+            return None
+        t0 = self.link.fleet_time()
+        held: dict[Cell, list[tuple[float, float]]] = {}
+        for c, lo, hi in self._tight_prediction(t0):
+            held.setdefault(c, []).append((lo, hi))
+        if not held:
+            return None
+        rest = self._remaining_plan()
+        cells, times = rest["cells"], rest["times"]
+        for k, c in enumerate(cells):
+            if k == 0:
+                continue  # the fish is there: `_in_the_way` is for that
+            t_in, t_out = times[k], times[k + 1] if k + 1 < len(times) else math.inf
+            if any(lo <= t_out and hi >= t_in for lo, hi in held.get(tuple(c), ())):
+                return tuple(c)
+        return None
 
     def _position_rc(self) -> tuple[float, float]:
         """The fish's fractional (row, col)."""
@@ -365,7 +431,7 @@ class FishAgent:
         try:
             self.link.set_mode(MODE_POSHOLD)
             self.stopped = True
-            self.observe_until = time.monotonic() + STOP_OBSERVE_S / max(self.link.clock.rate, 1e-3)
+            self.observe_until = self.link.fleet_time() + STOP_OBSERVE_S
             self.log.warning("stopped: %s; watching %.1f s before the replan", why, STOP_OBSERVE_S)
         except LinkError as exc:
             self.log.error("could not stop (%s): %s", why, exc)
@@ -464,16 +530,20 @@ class FishAgent:
         t0 = self.link.fleet_time()
         fleet = reservations_for(self.fleet.plans_to_respect(self.fish.id), t0, self.sec_per_cell,
                                  self.cfg.companion.safety_margin_s, wait_s=self.sec_per_cell)
-        moving = tuple(iv for iv in self.world.predicted_reservations(t0) if iv[0] != start)
-        for (r, c), (vr, vc) in self.world.moving_obstacles(t0):
-            self.log.info("moving obstacle near [%d, %d] at (%.2f, %.2f) cells/s: reserving its path", r, c, vr, vc)
-        with_moving = dataclasses.replace(fleet, intervals=fleet.intervals + moving)
-        # most careful first: moving obstacles' predicted paths and a berth round new obstacles;
-        # each fallback drops one precaution rather than hold the fish
-        attempts = [(self.world.planning_grid(t0, RECENT_OBSTACLE_S, berth=1), with_moving),
-                    (self.world.blocked.copy(), with_moving), (self.world.blocked.copy(), fleet)]
+        for ob in self.world.moving_obstacles(t0):
+            self.log.info("moving obstacle near [%d, %d] at (%.2f, %.2f) cells/s: %s", *ob.rc, *ob.velocity,
+                          "reserving its way" if ob.heading_known else "its way not known yet")
+        wide = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(self.world.predicted_reservations(t0)))
+        tight = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(self._tight_prediction(t0)))
+        # most careful first: a berth round moving obstacles' predicted ways and round new obstacles;
+        # each fallback drops one precaution rather than hold the fish (`tight` still keeps it out of
+        # the cells a moving obstacle is predicted in: a fish already close must get away from there)
+        attempts = [(self.world.planning_grid(t0, RECENT_OBSTACLE_S, berth=1), wide),
+                    (self.world.blocked.copy(), wide), (self.world.blocked.copy(), tight),
+                    (self.world.blocked.copy(), fleet)]
         result = None
-        for grid, res in attempts:
+        for k, (grid, res) in enumerate(attempts):
+            self.planned_round_moving = k < len(attempts) - 1
             grid[start] = False  # the fish is here, whatever the evidence says
             grid[self.goal] = self.world.blocked[self.goal]
             try:

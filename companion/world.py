@@ -36,13 +36,21 @@ MISS = -0.4
 BLOCKED_AT = 1.5
 CLEAR_AT = 0.7
 GRAZE_CELLS = 0.3  # a beam crossing less of a cell than this tells nothing about it
-LOGODDS_MIN, LOGODDS_MAX = -2.0, 3.0
+# the floor bounds how long a cell seen free many times takes to block when something enters it:
+# (BLOCKED_AT - LOGODDS_MIN) / HIT = 3 hits, 0.6 s at a 5 Hz sonar
+LOGODDS_MIN, LOGODDS_MAX = -1.1, 3.0
 UINT16_MAX = 65535
 MAX_SECTORS = 72
 EXPLAIN_RADIUS_CELLS = 0.3
 CHANGE_MEMORY = 512  # blocked/cleared transitions kept for motion estimates
-MOVING_WINDOW_S = 6.0  # fleet-clock seconds of transitions a motion estimate uses
-PREDICT_HORIZON_S = 15.0  # how far ahead a moving obstacle's path is reserved
+# a cell counts as seen free at this log-odds (two misses): one that becomes blocked soon after
+# was entered by something moving, not found as the fish came closer
+SEEN_FREE_AT = 2 * MISS
+MOVING_WINDOW_S = 6.0  # fleet-clock seconds between seeing a cell free and it blocking that mean "moving in"
+MOVING_MEMORY_S = 12.0  # fleet-clock seconds of transitions a motion estimate uses (and it is remembered)
+TRACK_ONSETS = 3  # onsets in a straight run before the way a moving obstacle goes is trusted
+PREDICT_HORIZON_S = 15.0  # how far ahead a moving obstacle's track is reserved
+UNSURE_HORIZON_S = 4.0  # ... while the way it goes is not known (fewer than TRACK_ONSETS onsets)
 
 
 class BadScan(ValueError):
@@ -108,6 +116,38 @@ class Change:
         return bool(self.blocked or self.cleared)
 
 
+@dataclass(frozen=True)
+class MovingObstacle:
+    """A moving obstacle as the sonar saw it: centre (row, col) at fleet time ``t_seen``, velocity in cells/s."""
+
+    rc: tuple[float, float]
+    velocity: tuple[float, float]
+    t_seen: float
+    heading_known: bool = True
+
+
+def _latest_run(onsets: list[tuple[float, Cell]]) -> list[tuple[float, Cell]]:
+    """The onsets since the obstacle last turned: back from the latest while each step keeps the way of the last."""
+    run = onsets[-1:]
+    for t, cell in reversed(onsets[:-1]):
+        (_, a), (_, b) = run[0], run[min(1, len(run) - 1)]
+        step = (a[0] - cell[0], a[1] - cell[1])
+        way = (b[0] - a[0], b[1] - a[1]) if len(run) > 1 else step
+        if step == (0, 0) or step[0] * way[0] + step[1] * way[1] <= 0:
+            break
+        run.insert(0, (t, cell))
+    return run
+
+
+def _earliest(s: float, speed: float, error: float) -> float:
+    """The earliest time (from now) a body at ``speed`` known to ``error`` is ``s`` cells along its way."""
+    return s / (speed * (1 + error)) if s > 0 else s / (speed * (1 - error))
+
+
+def _latest(s: float, speed: float, error: float) -> float:
+    return s / (speed * (1 - error)) if s > 0 else s / (speed * (1 + error))
+
+
 class WorldView:
     """One fish's belief about the water: the chart plus accumulated sonar evidence."""
 
@@ -119,7 +159,9 @@ class WorldView:
         self.logodds = np.zeros(spec.shape)
         self._blocked = self.chart.copy()
         self.seen_at: dict[Cell, float] = {}  # uncharted cell -> when it last became blocked
-        self.changes: deque[tuple[float, Cell, bool]] = deque(maxlen=CHANGE_MEMORY)  # (t, cell, blocked)
+        self.free_at: dict[Cell, float] = {}  # cell -> when beams last saw it free (log-odds <= SEEN_FREE_AT)
+        # (t, cell, blocked, appeared): appeared = it became blocked within MOVING_WINDOW_S of being seen free
+        self.changes: deque[tuple[float, Cell, bool, bool]] = deque(maxlen=CHANGE_MEMORY)
 
     @property
     def blocked(self) -> np.ndarray:
@@ -140,53 +182,85 @@ class WorldView:
                 grid[max(r - berth, 0):min(r + berth + 1, rows), max(c - berth, 0):min(c + berth + 1, cols)] = True
         return grid
 
-    def moving_obstacles(self, now: float, window_s: float = MOVING_WINDOW_S) -> list[tuple[tuple[float, float], tuple[float, float]]]:
-        """Obstacles that move: ``((row, col), (v_row, v_col))`` in cells and cells per second.
+    def moving_obstacles(self, now: float, window_s: float = MOVING_MEMORY_S) -> list[MovingObstacle]:
+        """Obstacles that move, from the blocked/cleared transitions of the last ``window_s``.
 
         A group of uncharted cells (each within two cells of another) that became
-        blocked at different times within ``window_s``, and among which a cell
-        became free again, is one obstacle moving: a wall found bit by bit as the
-        fish swims past is never seen to clear. Its velocity is the least-squares
-        slope of its cells' onset times; its position the latest onset.
+        blocked at different times is one obstacle moving when one of its cells
+        became free again, or when one of its cells became blocked after beams had
+        seen it free (`SEEN_FREE_AT`) within `MOVING_WINDOW_S`: something came in.
+        A wall found bit by bit as the fish swims past shows neither. Its
+        position is the centre of the latest onset, at that onset's time. Its
+        velocity is the least-squares slope of the onsets of its latest straight
+        run (a shuttle that turned back is fitted on the way it goes now); the
+        way it goes counts as known (``heading_known``) only from `TRACK_ONSETS`
+        onsets on: two may be one cell and its neighbour lit by the same echo.
         """
-        recent = [(t, c, b) for t, c, b in self.changes if now - t <= window_s]
-        groups: list[list[tuple[float, Cell, bool]]] = []
+        recent = [ev for ev in self.changes if now - ev[0] <= window_s]
+        groups: list[list[tuple]] = []
         for ev in recent:
             near = [g for g in groups if any(max(abs(ev[1][0] - o[1][0]), abs(ev[1][1] - o[1][1])) <= 2 for o in g)]
             merged = [ev] + [e for g in near for e in g]
             groups = [g for g in groups if g not in near] + [merged]
         out = []
         for g in groups:
-            onsets = sorted((t, c) for t, c, b in g if b)
-            if not any(not b for _, _, b in g) or len({c for _, c in onsets}) < 2:
+            if not any(not blocked or appeared for _, _, blocked, appeared in g):
                 continue
-            ts = np.array([t for t, _ in onsets])
-            if ts[-1] - ts[0] < 0.5:
+            run = _latest_run(sorted((t, c) for t, c, blocked, _ in g if blocked))
+            if len(run) < 2 or run[-1][0] - run[0][0] < 0.5:
                 continue
-            rc = np.array([c for _, c in onsets], float) + 0.5
+            ts = np.array([t for t, _ in run])
+            rc = np.array([c for _, c in run], float) + 0.5
             v = np.polyfit(ts - ts[-1], rc, 1)[0]
             if 0.05 <= math.hypot(*v) <= 5.0:
-                out.append(((float(rc[-1][0]), float(rc[-1][1])), (float(v[0]), float(v[1]))))
+                out.append(MovingObstacle((float(rc[-1][0]), float(rc[-1][1])), (float(v[0]), float(v[1])),
+                                          float(ts[-1]), len(run) >= TRACK_ONSETS))
         return out
 
-    def predicted_reservations(self, now: float, horizon_s: float = PREDICT_HORIZON_S) -> list[tuple[Cell, float, float]]:
-        """Where the moving obstacles will be: (cell, t_from, t_to) with a one-cell berth, for space-time planning."""
-        out = []
-        for (r, c), (vr, vc) in self.moving_obstacles(now):
+    def predicted_reservations(self, now: float, horizon_s: float = PREDICT_HORIZON_S, berth: int = 1,
+                               speed_error: float = 0.5, pad_cells: float = 0.5) -> list[tuple[Cell, float, float]]:
+        """Where the moving obstacles will be: ``(cell, t_from, t_to)`` for space-time planning.
+
+        Along its straight track, the obstacle's centre is in a cell while its
+        distance ``s`` from the latest onset (cells, negative behind it) is between
+        the cell's entry and exit; with its speed ``v`` known to ``speed_error``
+        (a share), that is from ``t_seen + s_in / (v (1 + e))`` to
+        ``t_seen + s_out / (v (1 - e))`` (entry and exit widened by ``pad_cells``),
+        so the window widens the farther ahead the cell is. Each cell holds its
+        window together with its neighbours within ``berth`` cells, up to
+        ``horizon_s`` from now (`UNSURE_HORIZON_S` while its way is not known: a
+        way fitted to two onsets may be a cell and its neighbour lit by one
+        echo). A turn the obstacle has not made yet is not foreseen: the sonar
+        sees it, and the fish replans.
+        """
+        out: dict[Cell, tuple[float, float]] = {}
+
+        def hold(cell: Cell, lo: float, hi: float) -> None:
+            for dr in range(-berth, berth + 1):
+                for dc in range(-berth, berth + 1):
+                    key = (cell[0] + dr, cell[1] + dc)
+                    if self.spec.contains(key):
+                        a, b = out.get(key, (lo, hi))
+                        out[key] = (min(a, lo), max(b, hi))
+
+        for ob in self.moving_obstacles(now):
+            (r, c), (vr, vc) = ob.rc, ob.velocity
             speed = math.hypot(vr, vc)
-            dt = 0.5 / speed  # half a cell per step
-            dwell = 1.0 / speed
-            t = 0.0
-            while t <= horizon_s:
-                pr, pc = r + vr * t, c + vc * t
-                cell = (math.floor(pr), math.floor(pc))
-                if not self.spec.contains(cell) and not self.spec.contains((math.floor(r), math.floor(c))):
+            ahead_s = horizon_s if ob.heading_known else min(horizon_s, UNSURE_HORIZON_S)
+            ur, uc = vr / speed, vc / speed
+            behind = 0.5  # the track starts half a cell behind the centre: its own cell is held too
+            length = speed * (now + ahead_s - ob.t_seen) * (1 + speed_error) + behind
+            cells = list(ray_cells(r - behind * ur, c - behind * uc, math.atan2(uc, -ur), length))
+            exits = [s for _, s in cells[1:]] + [length]
+            for (cell, s_in), s_out in zip(cells, exits):
+                lo = ob.t_seen + _earliest(s_in - behind - pad_cells, speed, speed_error)
+                hi = ob.t_seen + _latest(s_out - behind + pad_cells, speed, speed_error)
+                if hi < now:
+                    continue
+                if lo > now + ahead_s or not self.spec.contains(cell):
                     break
-                for dr in (-1, 0, 1):
-                    for dc in (-1, 0, 1):
-                        out.append(((cell[0] + dr, cell[1] + dc), now + t - dwell, now + t + dwell))
-                t += dt
-        return out
+                hold(cell, lo, hi)
+        return [(cell, lo, hi) for cell, (lo, hi) in out.items()]
 
     def sonar_blocked(self) -> set[Cell]:
         """Cells blocked by evidence that the chart does not have."""
@@ -256,10 +330,13 @@ class WorldView:
             before = self._blocked[r, c]
             self.logodds[r, c] = min(max(self.logodds[r, c] + d, LOGODDS_MIN), LOGODDS_MAX)
             blocked = self.logodds[r, c] >= (CLEAR_AT if before else BLOCKED_AT)
+            if d < 0 and self.logodds[r, c] <= SEEN_FREE_AT:
+                self.free_at[cell] = now
             if blocked != before:
                 self._blocked[r, c] = blocked
                 (change.blocked if blocked else change.cleared).add(cell)
-                self.changes.append((now, cell, bool(blocked)))
+                appeared = bool(blocked) and now - self.free_at.get(cell, -math.inf) <= MOVING_WINDOW_S
+                self.changes.append((now, cell, bool(blocked), appeared))
                 if blocked:
                     self.seen_at[cell] = now
         return change

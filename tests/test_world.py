@@ -166,20 +166,71 @@ def _shuttle_world():
 
 
 def test_a_cell_that_steps_along_and_leaves_free_cells_behind_is_a_moving_obstacle():
-    ((r, c), (vr, vc)), = _shuttle_world().moving_obstacles(now=3.0)
-    assert (r, c) == (5.5, 5.5)
-    assert abs(vr) < 1e-9 and abs(vc - 1.0) < 1e-9  # one cell per second, east
+    ob, = _shuttle_world().moving_obstacles(now=3.0)
+    assert ob.rc == (5.5, 5.5) and ob.t_seen == 3.0
+    assert abs(ob.velocity[0]) < 1e-9 and abs(ob.velocity[1] - 1.0) < 1e-9  # one cell per second, east
 
 
-def test_its_predicted_path_is_reserved_ahead_with_a_berth():
-    res = _shuttle_world().predicted_reservations(now=3.0, horizon_s=2.0)
+def test_its_predicted_way_is_reserved_ahead_with_a_berth_and_a_window_that_widens():
+    res = _shuttle_world().predicted_reservations(now=3.0, horizon_s=2.0, speed_error=0.5, pad_cells=0.5)
+    windows = {c: (lo, hi) for c, lo, hi in res}
+    assert len(windows) == len(res)  # one window per cell
 
     def held(cell, t):
-        return any(c == cell and lo <= t <= hi for c, lo, hi in res)
+        return cell in windows and windows[cell][0] <= t <= windows[cell][1]
 
     # one second ahead it is in (5, 6): that cell and its neighbours are held at t = 4
     assert held((5, 6), 4.0) and held((4, 7), 4.0) and held((6, 5), 4.0)
-    assert not held((5, 2), 4.0) and not held((5, 6), 6.5)  # behind it, and past the horizon
+    assert held((5, 5), 3.0)  # where it is now
+    assert not held((5, 3), 3.0) and not held((5, 4), 5.5)  # behind it (the berth of its cell: until 5 s)
+    # (5, 9) is held as the berth of (5, 8), 2.5..3.5 ahead, from (2.5 - 0.5) / 1.5 s on; (5, 9)'s own
+    # window would open after the 2 s horizon
+    assert windows[(5, 9)][0] == pytest.approx(3.0 + 2.0 / 1.5)
+    # each cell holds the union of its own window and its neighbours': (5, 6) from (5, 5)'s to (5, 7)'s
+    assert windows[(5, 6)] == pytest.approx((3.0 - 1.0 / 0.5, 3.0 + 3.0 / 0.5))
+
+
+def test_the_window_of_a_cell_on_its_way_opens_and_closes_with_the_speed_error():
+    res = _shuttle_world().predicted_reservations(now=3.0, horizon_s=2.0, berth=0, speed_error=0.5, pad_cells=0.5)
+    windows = {c: (lo, hi) for c, lo, hi in res}
+    # (5, 6) spans 0.5..1.5 cells ahead: from (0.5 - 0.5) / 1.5 to (1.5 + 0.5) / 0.5 s after t_seen
+    assert windows[(5, 6)] == pytest.approx((3.0, 7.0))
+    # (5, 7), 1.5..2.5 ahead, opens later and stays longer: the speed error grows with the distance
+    assert windows[(5, 7)] == pytest.approx((3.0 + 1.0 / 1.5, 3.0 + 3.0 / 0.5))
+    assert (5, 9) not in windows  # 3.5 cells ahead: beyond 2 s even at 1.5 cells/s
+
+
+def test_a_tight_prediction_holds_only_the_cells_on_its_way():
+    res = _shuttle_world().predicted_reservations(now=3.0, horizon_s=3.0, berth=0, speed_error=0.25,
+                                                   pad_cells=0.25)
+    assert sorted(c for c, _, _ in res) == [(5, 5), (5, 6), (5, 7), (5, 8), (5, 9)]
+
+
+def test_a_cell_that_becomes_blocked_after_beams_saw_it_free_is_an_obstacle_moving_in():
+    from companion.grid import GridSpec
+    from companion.world import WorldView
+
+    w = WorldView(GridSpec(10, 10, 1.0, 33.0, -118.0))
+    for t, row in enumerate(range(2, 5)):
+        w._apply({(row, 6): 2 * MISS}, set(), float(t) - 0.5)  # seen free half a second before
+        w._apply({(row, 6): 3 * HIT}, set(), float(t))  # then echoes; never seen to clear (the fish looks on)
+    ob, = w.moving_obstacles(now=2.0)
+    assert ob.rc == (4.5, 6.5)
+    assert ob.velocity == pytest.approx((1.0, 0.0))  # south, a cell a second
+    assert w.changes[-1] == (2.0, (4, 6), True, True)
+
+
+def test_the_velocity_is_fitted_on_the_way_back_after_a_shuttle_turns():
+    from companion.grid import GridSpec
+    from companion.world import WorldView
+
+    w = WorldView(GridSpec(10, 10, 1.0, 33.0, -118.0))
+    for t, col in enumerate([3, 4, 5, 6, 5, 4]):
+        w.add_reported([], now=float(t) - 0.5, cleared=[(5, c) for c in range(10) if c != col])  # the one it left
+        w._apply({(5, col): 3 * HIT}, set(), float(t))
+    ob, = w.moving_obstacles(now=5.0)
+    assert ob.rc == (5.5, 4.5)
+    assert ob.velocity == pytest.approx((0.0, -1.0))  # west again
 
 
 def test_a_wall_found_bit_by_bit_is_not_moving():

@@ -245,7 +245,7 @@ class FleetClock:
     """
 
     WINDOW_S = 30.0
-    MIN_SPAN_S = 1.5
+    MIN_SPAN_S = 0.5  # four SYSTEM_TIME samples at a speedup of 8 (1 Hz on the vehicle's clock)
 
     def __init__(self) -> None:
         self._samples: collections.deque[tuple[float, float]] = collections.deque(maxlen=1000)
