@@ -48,6 +48,7 @@ CHANGE_MEMORY = 512  # blocked/cleared transitions kept for motion estimates
 SEEN_FREE_AT = 2 * MISS
 MOVING_WINDOW_S = 6.0  # fleet-clock seconds between seeing a cell free and it blocking that mean "moving in"
 MOVING_MEMORY_S = 12.0  # fleet-clock seconds of transitions a motion estimate uses (and it is remembered)
+MOTION_EVIDENCE = 2  # cells cleared or moved into, in a group, before it counts as moving (one may be noise)
 TRACK_ONSETS = 3  # onsets in a straight run before the way a moving obstacle goes is trusted
 PREDICT_HORIZON_S = 15.0  # how far ahead a moving obstacle's track is reserved
 UNSURE_HORIZON_S = 4.0  # ... while the way it goes is not known (fewer than TRACK_ONSETS onsets)
@@ -186,10 +187,11 @@ class WorldView:
         """Obstacles that move, from the blocked/cleared transitions of the last ``window_s``.
 
         A group of uncharted cells (each within two cells of another) that became
-        blocked at different times is one obstacle moving when one of its cells
-        became free again, or when one of its cells became blocked after beams had
-        seen it free (`SEEN_FREE_AT`) within `MOVING_WINDOW_S`: something came in.
-        A wall found bit by bit as the fish swims past shows neither. Its
+        blocked at different times is one obstacle moving when `MOTION_EVIDENCE`
+        of its cells became free again, or became blocked after beams had seen
+        them free (`SEEN_FREE_AT`) within `MOVING_WINDOW_S`: something came in.
+        A wall found bit by bit as the fish swims past shows neither (a beam
+        past a rock's corner, with the pose a little stale, may show one). Its
         position is the centre of the latest onset, at that onset's time. Its
         velocity is the least-squares slope of the onsets of its latest straight
         run (a shuttle that turned back is fitted on the way it goes now); the
@@ -204,7 +206,7 @@ class WorldView:
             groups = [g for g in groups if g not in near] + [merged]
         out = []
         for g in groups:
-            if not any(not blocked or appeared for _, _, blocked, appeared in g):
+            if sum(not blocked or appeared for _, _, blocked, appeared in g) < MOTION_EVIDENCE:
                 continue
             run = _latest_run(sorted((t, c) for t, c, blocked, _ in g if blocked))
             if len(run) < 2 or run[-1][0] - run[0][0] < 0.5:

@@ -243,6 +243,18 @@ def test_a_wall_found_bit_by_bit_is_not_moving():
     assert w.moving_obstacles(now=4.0) == []
 
 
+def test_one_rock_cell_a_beam_seemed_to_cross_does_not_make_the_rock_move():
+    from companion.grid import GridSpec
+    from companion.world import WorldView
+
+    w = WorldView(GridSpec(10, 10, 1.0, 33.0, -118.0))
+    w._apply({(3, 3): 2 * MISS}, set(), 0.0)  # a beam past the corner, the pose a little stale
+    for t, cell in enumerate([(2, 2), (3, 3), (4, 4)]):
+        w._apply({cell: 3 * HIT}, set(), 1.0 + t)
+    assert [appeared for *_, appeared in w.changes] == [False, True, False]
+    assert w.moving_obstacles(now=3.0) == []
+
+
 def test_a_cell_another_fish_saw_clear_again_clears_here_too():
     from companion.grid import GridSpec
     from companion.world import WorldView
