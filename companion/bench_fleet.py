@@ -51,32 +51,10 @@ from companion.bench import (
     register,
 )
 from companion.config import ConfigError, load_fleet
-from companion.demo import READY_TIMEOUT_S, Child
+from companion.demo import READY_TIMEOUT_S, Child, free_base, free_port
 
 DEFAULT_SCENARIO = "config/scenarios/fleet16.toml"
 DEFAULT_CONFIG = "config/fleet16.toml"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _free_base(count: int) -> int:
-    """A base port with base + 10 i free for i < count (the emulator's port convention)."""
-    for _ in range(200):
-        base = _free_port()
-        if base + 10 * count > 65000:
-            continue
-        try:
-            for i in range(count):
-                with socket.socket() as s:
-                    s.bind(("127.0.0.1", base + 10 * i))
-            return base
-        except OSError:
-            continue
-    raise RuntimeError("no free port range for the emulator")
 
 
 def rewrite_config(text: str, cfg, base: int, listen: str, connect: list[str] = ()) -> str:
@@ -169,9 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base = _free_base(max(f.id for f in cfg.fish) + 1)
+    base = free_base(max(f.id for f in cfg.fish) + 1)
     groups = split(sorted(f.id for f in cfg.fish), args.processes)
-    endpoints = [f"tcp/127.0.0.1:{_free_port()}" for _ in groups]
+    endpoints = [f"tcp/127.0.0.1:{free_port()}" for _ in groups]
     companions = []  # (config path, fish ids or None for all, log path)
     for k, group in enumerate(groups):
         path = out / ("fleet.toml" if len(groups) == 1 else f"fleet-{k}.toml")

@@ -28,8 +28,7 @@ import time
 from pathlib import Path
 
 from companion.bench import Benchmark, BenchOptions, BenchOutput, Progress, Table, register
-from companion.bench_fleet import _free_base, _free_port
-from companion.demo import READY_TIMEOUT_S, Child
+from companion.demo import READY_TIMEOUT_S, Child, free_base, free_port
 
 SHUTTLE = [(r, 6) for r in range(2, 9)] + [(r, 6) for r in range(7, 2, -1)]  # 12 points, a cell apart
 SHUTTLE_SPEED_MPS = 0.3
@@ -61,8 +60,8 @@ def run_once(out: Path, phase: int, speedup: float, timeout_s: float) -> dict:
     """One encounter: emulator and companion as processes; the emulator's summary and the companion's log."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(scenario_text(phase))
-    base = _free_base(2)
-    (out / "fleet.toml").write_text(fleet_text(base, f"tcp/127.0.0.1:{_free_port()}"))
+    base = free_base(2)
+    (out / "fleet.toml").write_text(fleet_text(base, f"tcp/127.0.0.1:{free_port()}"))
     py = sys.executable
     children = []
     t0 = time.monotonic()

@@ -27,7 +27,6 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import re
-import socket
 import statistics
 import sys
 import tempfile
@@ -36,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.bench import SPEC_TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, register
-from companion.demo import READY_TIMEOUT_S, Child
+from companion.demo import READY_TIMEOUT_S, Child, free_port
 from companion.mavlink import bench_upload
 
 SPEEDUP = 8.0
@@ -152,19 +151,13 @@ def _trigger(adds: list[tuple[float, list]], cell: tuple[int, int]) -> float | N
     return next((t for t, cells in adds if any(max(abs(r - a), abs(c - b)) <= 1 for a, b in cells)), None)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def run_episode(workdir: Path) -> Episode:
     """Emulator + companion on the wall scenario until the fish reports reached (or the timeout)."""
     workdir.mkdir(parents=True, exist_ok=True)
-    port = _free_port()
+    port = free_port()
     scenario, fleet, summary = workdir / "scenario.toml", workdir / "fleet.toml", workdir / "summary.json"
     scenario.write_text(SCENARIO)
-    fleet.write_text(FLEET.format(port=port, zenoh_port=_free_port(), goal_r=GOAL[0], goal_c=GOAL[1]))
+    fleet.write_text(FLEET.format(port=port, zenoh_port=free_port(), goal_r=GOAL[0], goal_c=GOAL[1]))
     py = sys.executable
     children: list[Child] = []
     try:

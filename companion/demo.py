@@ -18,6 +18,7 @@ import json
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -28,6 +29,29 @@ from companion.config import ConfigError, load_fleet
 from companion.grid import path_length
 
 READY_TIMEOUT_S = 60.0
+
+
+def free_port() -> int:
+    """An ephemeral TCP port on loopback that was free a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_base(count: int) -> int:
+    """A base port with base + 10 i free for i < count (the emulator's port convention)."""
+    for _ in range(200):
+        base = free_port()
+        if base + 10 * count > 65000:
+            continue
+        try:
+            for i in range(count):
+                with socket.socket() as s:
+                    s.bind(("127.0.0.1", base + 10 * i))
+            return base
+        except OSError:
+            continue
+    raise RuntimeError("no free port range for the emulator")
 
 
 class Child:

@@ -11,7 +11,9 @@ fleet reserves, the lag is measured on the waypoint polyline instead::
         lag        = now - t_expected          (> 0: late, < 0: early)
 
 At a waypoint with a hold, the fish is on time anywhere in
-``[arr_k, dep_k]``. The segment pointer only moves forward, so a route that
+``[arr_k, dep_k]``, and it is at the waypoint within `HOLD_RADIUS_CELLS` of it:
+the vehicle holds where it reached the waypoint's acceptance radius, a little
+short of it, not on the segment. The segment pointer only moves forward, so a route that
 comes back near itself does not make the fish look minutes early.
 
 >>> s = Schedule([((0.5, 0.5), 0.0, 0.0), ((0.5, 4.5), 4.0, 6.0), ((4.5, 4.5), 10.0, 10.0)])
@@ -28,6 +30,8 @@ from __future__ import annotations
 import math
 
 Point = tuple[float, float]
+
+HOLD_RADIUS_CELLS = 0.5  # a fish this close to a waypoint where it holds is holding there
 
 
 class Schedule:
@@ -55,7 +59,7 @@ class Schedule:
             self.k += 1
         (a, _, dep_a), (b, arr_b, dep_b) = stops[self.k], stops[self.k + 1]
         u = min(max(_fraction(pos, a, b), 0.0), 1.0)
-        if u >= 1.0:
+        if u >= 1.0 or (dep_b > arr_b and math.dist(pos, b) <= HOLD_RADIUS_CELLS):
             return _outside(now, arr_b, dep_b)
         if u <= 0.0:
             return _outside(now, stops[self.k][1], dep_a)

@@ -22,6 +22,18 @@ def test_a_hold_window_is_on_time_throughout_and_early_or_late_outside_it():
     assert s.lag((0.5, 4.5), now=7.0) == pytest.approx(1.0)  # should have left at 6
 
 
+def test_a_fish_holding_a_little_short_of_its_waypoint_is_holding_not_late():
+    # the vehicle holds where it reached the acceptance radius, 0.24 cells before the centre
+    # (fleet16, fish 6: counted late on the segment, it was re-timed 10 s on and a fish that
+    # planned round the drifting plan hit it as it left on time)
+    s = Schedule(ROUTE)
+    assert s.lag((0.5, 4.26), now=4.5) == 0.0
+    assert s.lag((0.5, 4.26), now=5.9) == 0.0
+    assert s.lag((0.5, 4.26), now=7.0) == pytest.approx(1.0)  # should have left at 6
+    # a waypoint without a hold keeps the segment's measure: 0.24 cells short at its time is late
+    assert Schedule(ROUTE[2:]).lag((4.5, 0.74), now=14.0) == pytest.approx(0.24)
+
+
 def test_the_segment_pointer_only_moves_forward():
     s = Schedule(ROUTE)
     assert s.lag((4.5, 2.5), now=12.0) == 0.0  # on the last leg
