@@ -32,7 +32,7 @@ import numpy as np
 
 from companion import bus as busmod
 from companion.config import ConfigError, FishConfig, FleetConfig, load_fleet
-from companion.fleet import FleetState, first_conflict, outranks, reservations_for
+from companion.fleet import MOVING, FleetState, first_conflict, outranks, reservations_for
 from companion.grid import Cell, load_map, path_length, ray_cells
 from companion.mavlink import MODE_AUTO, MODE_POSHOLD
 from companion.mavlink.link import LinkError, VehicleLink
@@ -58,6 +58,9 @@ STOP_DISTANCE_CELLS = 2.0
 # to tell a moving obstacle (cells that clear behind it) from a still one and to fit its velocity;
 # replanning at once plans round a shuttle as if it stood still.
 STOP_OBSERVE_S = 1.5
+# A fish whose plan runs into a fish that stopped (no path) or arrived, within this many cells of
+# travel, stops at once too: at speedup 2 it swims half a metre while its replan is uploaded.
+STOP_CONFLICT_CELLS = 2.0
 # Moving obstacles are planned round with a berth of a cell and their speed known to 50 %
 # (`WorldView.predicted_reservations`); where that seals the way, with only the cells they are
 # predicted in and their speed known to this share.
@@ -426,13 +429,13 @@ class FishAgent:
         p = self.link.state.position
         return self.spec.ne_to_rc(*self.spec.latlon_to_ne(p.lat, p.lon))
 
-    def _stop(self, why: str) -> None:
-        """Stop the fish where it is (POSHOLD) until the next mission starts."""
+    def _stop(self, why: str, observe_s: float = STOP_OBSERVE_S) -> None:
+        """Stop the fish where it is (POSHOLD) until the next mission starts; replan after ``observe_s`` (fleet)."""
         try:
             self.link.set_mode(MODE_POSHOLD)
             self.stopped = True
-            self.observe_until = self.link.fleet_time() + STOP_OBSERVE_S
-            self.log.warning("stopped: %s; watching %.1f s before the replan", why, STOP_OBSERVE_S)
+            self.observe_until = self.link.fleet_time() + observe_s
+            self.log.warning("stopped: %s; watching %.1f s before the replan", why, observe_s)
         except LinkError as exc:
             self.log.error("could not stop (%s): %s", why, exc)
 
@@ -443,7 +446,9 @@ class FishAgent:
             except queue.Empty:
                 return
             if kind == "obstacles":
-                ch = self.world.add_reported(payload["cells"], self._ignore_cells() | {self.cell()},
+                # the reporter left out the cells round every fish it knew of; filtering its report by
+                # the fish round here again would drop the very obstacle it stopped next to
+                ch = self.world.add_reported(payload["cells"], {self.cell()},
                                              now=self.link.fleet_time(), cleared=payload.get("cleared", ()))
                 if ch:
                     self._on_map_change(ch, source=f"fish {payload['fish']}")
@@ -464,8 +469,17 @@ class FishAgent:
         if other not in self.fleet.plans_to_respect(self.fish.id):
             return
         c = first_conflict(self._remaining_plan(), other, self._check_margin())
-        if c is not None:
-            self.request_conflict_replan(str(c), c)
+        if c is None:
+            return
+        ahead_s = c.t - self.link.fleet_time()
+        if other["status"] != MOVING and ahead_s <= STOP_CONFLICT_CELLS * self.sec_per_cell:
+            # a fish that stopped (no path) or arrived right on this fish's way: swimming on while the
+            # replan is made and uploaded would take it into that fish
+            self._stop(f"fish {other['fish']} {other['status']} at {list(c.cell)}, {max(ahead_s, 0.0):.1f} s ahead",
+                       observe_s=0.0)
+            self.request_replan(str(c), urgent_at=-math.inf, delay_s=0.0)
+            return
+        self.request_conflict_replan(str(c), c)
 
     # ---- planning --------------------------------------------------------
 

@@ -63,3 +63,18 @@ def test_the_rate_limit_defers_what_is_not_urgent_and_lets_urgent_replans_throug
     _fill(agent, URGENT_REPLAN_FACTOR * limit - len(agent.recent_replans), now)
     agent.replan("obstacle at [1, 2] near the path", urgent=True)
     assert ran == [(0, 0)]  # a loop: even urgent replans wait beyond twice the limit
+
+
+def test_an_obstacle_another_fish_reports_next_to_itself_is_merged(agent, monkeypatch):
+    # fish 2 stopped 1 cell from the rock it found and reported it; the cells round fish 2 are
+    # left out of this fish's own sonar (they echo fish 2), but not out of fish 2's report
+    # (fleet16: fish 16 never learnt of fish 3's rock and swam into it)
+    from types import SimpleNamespace
+
+    monkeypatch.setattr(agent, "cell", lambda: (10, 10))
+    agent.link = SimpleNamespace(fleet_time=lambda: 100.0)
+    agent.fleet.update_pose({"fish": 2, "row": 12, "col": 13})
+    assert (12, 12) in agent._ignore_cells()
+    agent.events.put(("obstacles", {"fish": 2, "cells": [[12, 12]], "cleared": []}))
+    agent._ingest_events()
+    assert agent.world.blocked[12, 12]
