@@ -69,6 +69,7 @@ TIGHT_PAD_CELLS = 0.25
 # A fish whose cell a moving obstacle is predicted in this soon (fleet s) does not stop for it
 # (it would wait to be hit): it replans at once, out of the obstacle's way.
 GET_AWAY_S = 6.0
+IN_THE_WAY_CELLS = 2  # the fish's cell and the first cells of its track ahead that count as its place
 MOVING_CHECK_S = 1.0  # fleet s between checks of the plan ahead against the moving obstacles' predictions
 AGENT_RESTART_S = 2.0
 # The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
@@ -384,9 +385,11 @@ class FishAgent:
                                                  pad_cells=TIGHT_PAD_CELLS)
 
     def _in_the_way(self) -> bool:
-        """Whether a moving obstacle is predicted in the fish's cell within `GET_AWAY_S`."""
-        t0, here = self.link.fleet_time(), self.cell()
-        return any(c == here and lo <= t0 + GET_AWAY_S for c, lo, _ in self._tight_prediction(t0))
+        """Whether a moving obstacle is predicted, within `GET_AWAY_S`, in the fish's cell or the next
+        cells of its track (a fish that stops now brakes into the next one)."""
+        t0 = self.link.fleet_time()
+        cells = {self.cell(), *self._remaining_track()[:IN_THE_WAY_CELLS]}
+        return any(c in cells and lo <= t0 + GET_AWAY_S for c, lo, _ in self._tight_prediction(t0))
 
     def _check_moving(self) -> None:
         """Every `MOVING_CHECK_S`: replan when a moving obstacle's prediction now crosses the plan ahead.
