@@ -369,8 +369,9 @@ class FishAgent:
         in_front = [c for c in change.blocked if offset(c)[0] * way[0] + offset(c)[1] * way[1] > 0.0]
         nearest = min(in_front, key=lambda c: math.hypot(*offset(c)), default=None)
         if self.state == RUNNING and nearest is not None and math.hypot(*offset(nearest)) <= STOP_DISTANCE_CELLS:
-            if self._in_the_way():
-                # stopping here would wait for it: get out of its way instead, at once
+            if self._in_the_way() or self.world.moved_in.get(nearest, False):
+                # it is coming (predicted here) or it just moved into water the sonar saw free:
+                # stopping here would wait for it; get out of its way instead, at once
                 self.log.warning("moving obstacle heading for the fish at %s: replanning at once", list(self.cell()))
                 self.request_replan(reason, urgent_at=-math.inf, delay_s=0.0)
                 return
@@ -379,10 +380,10 @@ class FishAgent:
         else:
             self.request_replan(reason, urgent_at=-math.inf)
 
-    def _tight_prediction(self, t0: float) -> list[tuple[Cell, float, float]]:
+    def _tight_prediction(self, t0: float, unsure: bool = True) -> list[tuple[Cell, float, float]]:
         """The cells moving obstacles are predicted in, without a berth (`WorldView.predicted_reservations`)."""
         return self.world.predicted_reservations(t0, berth=0, speed_error=TIGHT_SPEED_ERROR,
-                                                 pad_cells=TIGHT_PAD_CELLS)
+                                                 pad_cells=TIGHT_PAD_CELLS, unsure=unsure)
 
     def _in_the_way(self) -> bool:
         """Whether a moving obstacle is predicted, within `GET_AWAY_S`, in the fish's cell or the next
@@ -408,12 +409,14 @@ class FishAgent:
                                 delay_s=0.0)
 
     def _moving_crossing(self) -> Cell | None:
-        """The first cell of the plan ahead where a moving obstacle is predicted while the fish is there."""
+        """The first cell of the plan ahead where a moving obstacle whose way is known is predicted while the fish is there."""
         if self.plan is None or self.state != RUNNING:
             return None
         t0 = self.link.fleet_time()
         held: dict[Cell, list[tuple[float, float]]] = {}
-        for c, lo, hi in self._tight_prediction(t0):
+        # only obstacles whose way is known: a way fitted to two onsets may be diagonal noise, and
+        # replanning round it sent fish on detours into the shuttle
+        for c, lo, hi in self._tight_prediction(t0, unsure=False):
             held.setdefault(c, []).append((lo, hi))
         if not held:
             return None

@@ -161,6 +161,7 @@ class WorldView:
         self._blocked = self.chart.copy()
         self.seen_at: dict[Cell, float] = {}  # uncharted cell -> when it last became blocked
         self.free_at: dict[Cell, float] = {}  # cell -> when beams last saw it free (log-odds <= SEEN_FREE_AT)
+        self.moved_in: dict[Cell, bool] = {}  # cell -> whether it last became blocked soon after it was seen free
         # (t, cell, blocked, appeared): appeared = it became blocked within MOVING_WINDOW_S of being seen free
         self.changes: deque[tuple[float, Cell, bool, bool]] = deque(maxlen=CHANGE_MEMORY)
 
@@ -220,7 +221,8 @@ class WorldView:
         return out
 
     def predicted_reservations(self, now: float, horizon_s: float = PREDICT_HORIZON_S, berth: int = 1,
-                               speed_error: float = 0.5, pad_cells: float = 0.5) -> list[tuple[Cell, float, float]]:
+                               speed_error: float = 0.5, pad_cells: float = 0.5,
+                               unsure: bool = True) -> list[tuple[Cell, float, float]]:
         """Where the moving obstacles will be: ``(cell, t_from, t_to)`` for space-time planning.
 
         Along its straight track, the obstacle's centre is in a cell while its
@@ -248,6 +250,8 @@ class WorldView:
         for ob in self.moving_obstacles(now):
             (r, c), (vr, vc) = ob.rc, ob.velocity
             speed = math.hypot(vr, vc)
+            if not (ob.heading_known or unsure):
+                continue
             ahead_s = horizon_s if ob.heading_known else min(horizon_s, UNSURE_HORIZON_S)
             ur, uc = vr / speed, vc / speed
             behind = 0.5  # the track starts half a cell behind the centre: its own cell is held too
@@ -339,6 +343,7 @@ class WorldView:
                 (change.blocked if blocked else change.cleared).add(cell)
                 appeared = bool(blocked) and now - self.free_at.get(cell, -math.inf) <= MOVING_WINDOW_S
                 self.changes.append((now, cell, bool(blocked), appeared))
+                self.moved_in[cell] = appeared
                 if blocked:
                     self.seen_at[cell] = now
         return change
