@@ -409,7 +409,7 @@ class FishAgent:
                                 delay_s=0.0)
 
     def _moving_crossing(self) -> Cell | None:
-        """The first cell of the plan ahead where a moving obstacle whose way is known is predicted while the fish is there."""
+        """The first cell of the plan ahead where a moving obstacle whose way is known is predicted then."""
         if self.plan is None or self.state != RUNNING:
             return None
         t0 = self.link.fleet_time()
