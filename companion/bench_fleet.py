@@ -32,7 +32,6 @@ import bisect
 import json
 import queue
 import re
-import socket
 import subprocess
 import sys
 import tempfile

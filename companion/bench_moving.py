@@ -96,10 +96,15 @@ def run_once(out: Path, phase: int, speedup: float, timeout_s: float) -> dict:
     }
 
 
+def phase_of(k: int, runs: int) -> int:
+    """The shuttle's starting point (of 12) for run ``k`` of ``runs``: the phases spread evenly."""
+    return round(k * len(SHUTTLE) / runs) % len(SHUTTLE)
+
+
 def run_series(out: Path, runs: int, speedup: float, timeout_s: float, say=print) -> list[dict]:
     results = []
     for k in range(runs):
-        phase = round(k * len(SHUTTLE) / runs) % len(SHUTTLE)
+        phase = phase_of(k, runs)
         r = run_once(out / f"run-{k}", phase, speedup, timeout_s)
         results.append(r)
         say(f"run {k}: shuttle phase {r['phase_s']:4.1f} s, {r['collisions']} collisions, "
@@ -148,7 +153,7 @@ def run_moving(opts: BenchOptions, progress: Progress) -> BenchOutput:
                    "saw it move"])
     with tempfile.TemporaryDirectory(prefix="shoal-bench-moving-") as tmp:
         for k in range(BENCH_RUNS):
-            phase = round(k * len(SHUTTLE) / BENCH_RUNS)
+            phase = phase_of(k, BENCH_RUNS)
             progress.step(f"shuttle phase {k + 1}/{BENCH_RUNS}", n=0)
             try:
                 r = run_once(Path(tmp) / f"run-{k}", phase, 4.0, 60.0)

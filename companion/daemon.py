@@ -369,7 +369,7 @@ class FishAgent:
         in_front = [c for c in change.blocked if offset(c)[0] * way[0] + offset(c)[1] * way[1] > 0.0]
         nearest = min(in_front, key=lambda c: math.hypot(*offset(c)), default=None)
         if self.state == RUNNING and nearest is not None and math.hypot(*offset(nearest)) <= STOP_DISTANCE_CELLS:
-            if self._in_the_way() or self.world.moved_in.get(nearest, False):
+            if self._in_the_way() or self.world.moved_in(nearest):
                 # it is coming (predicted here) or it just moved into water the sonar saw free:
                 # stopping here would wait for it; get out of its way instead, at once
                 self.log.warning("moving obstacle heading for the fish at %s: replanning at once", list(self.cell()))
@@ -380,10 +380,10 @@ class FishAgent:
         else:
             self.request_replan(reason, urgent_at=-math.inf)
 
-    def _tight_prediction(self, t0: float, unsure: bool = True) -> list[tuple[Cell, float, float]]:
+    def _tight_prediction(self, t0: float, unsure: bool = True, obstacles=None) -> list[tuple[Cell, float, float]]:
         """The cells moving obstacles are predicted in, without a berth (`WorldView.predicted_reservations`)."""
         return self.world.predicted_reservations(t0, berth=0, speed_error=TIGHT_SPEED_ERROR,
-                                                 pad_cells=TIGHT_PAD_CELLS, unsure=unsure)
+                                                 pad_cells=TIGHT_PAD_CELLS, unsure=unsure, obstacles=obstacles)
 
     def _in_the_way(self) -> bool:
         """Whether a moving obstacle is predicted, within `GET_AWAY_S`, in the fish's cell or the next
@@ -550,11 +550,14 @@ class FishAgent:
         t0 = self.link.fleet_time()
         fleet = reservations_for(self.fleet.plans_to_respect(self.fish.id), t0, self.sec_per_cell,
                                  self.cfg.companion.safety_margin_s, wait_s=self.sec_per_cell)
-        for ob in self.world.moving_obstacles(t0):
+        obstacles = self.world.moving_obstacles(t0)
+        for ob in obstacles:
             self.log.info("moving obstacle near [%d, %d] at (%.2f, %.2f) cells/s: %s", *ob.rc, *ob.velocity,
                           "reserving its way" if ob.heading_known else "its way not known yet")
-        wide = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(self.world.predicted_reservations(t0)))
-        tight = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(self._tight_prediction(t0)))
+        wide = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(
+            self.world.predicted_reservations(t0, obstacles=obstacles)))
+        tight = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(
+            self._tight_prediction(t0, obstacles=obstacles)))
         # most careful first: a berth round moving obstacles' predicted ways and round new obstacles;
         # each fallback drops one precaution rather than hold the fish (`tight` still keeps it out of
         # the cells a moving obstacle is predicted in: a fish already close must get away from there)
@@ -563,7 +566,6 @@ class FishAgent:
                     (self.world.blocked.copy(), fleet)]
         result = None
         for k, (grid, res) in enumerate(attempts):
-            self.planned_round_moving = k < len(attempts) - 1
             grid[start] = False  # the fish is here, whatever the evidence says
             grid[self.goal] = self.world.blocked[self.goal]
             try:
@@ -574,6 +576,7 @@ class FishAgent:
                 return None
             if result.ok:
                 break
+        self.planned_round_moving = k < len(attempts) - 1
         self.log.info("planned: %s cells, length %.2f cells, smoothed %.2f, %d waypoints, %.1f ms",
                       len(result.cells), result.length, result.smoothed_length,
                       len(result.waypoints), result.elapsed_s * 1e3) if result.ok else None

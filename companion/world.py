@@ -124,7 +124,7 @@ class MovingObstacle:
     rc: tuple[float, float]
     velocity: tuple[float, float]
     t_seen: float
-    heading_known: bool = True
+    heading_known: bool
 
 
 def _latest_run(onsets: list[tuple[float, Cell]]) -> list[tuple[float, Cell]]:
@@ -161,7 +161,6 @@ class WorldView:
         self._blocked = self.chart.copy()
         self.seen_at: dict[Cell, float] = {}  # uncharted cell -> when it last became blocked
         self.free_at: dict[Cell, float] = {}  # cell -> when beams last saw it free (log-odds <= SEEN_FREE_AT)
-        self.moved_in: dict[Cell, bool] = {}  # cell -> whether it last became blocked soon after it was seen free
         # (t, cell, blocked, appeared): appeared = it became blocked within MOVING_WINDOW_S of being seen free
         self.changes: deque[tuple[float, Cell, bool, bool]] = deque(maxlen=CHANGE_MEMORY)
 
@@ -183,6 +182,10 @@ class WorldView:
             if now - t <= recent_s and self._blocked[r, c]:
                 grid[max(r - berth, 0):min(r + berth + 1, rows), max(c - berth, 0):min(c + berth + 1, cols)] = True
         return grid
+
+    def moved_in(self, cell: Cell) -> bool:
+        """Whether ``cell``'s latest change was becoming blocked soon after beams saw it free (something came in)."""
+        return next((appeared for _, c, _, appeared in reversed(self.changes) if c == cell), False)
 
     def moving_obstacles(self, now: float, window_s: float = MOVING_MEMORY_S) -> list[MovingObstacle]:
         """Obstacles that move, from the blocked/cleared transitions of the last ``window_s``.
@@ -222,7 +225,8 @@ class WorldView:
 
     def predicted_reservations(self, now: float, horizon_s: float = PREDICT_HORIZON_S, berth: int = 1,
                                speed_error: float = 0.5, pad_cells: float = 0.5,
-                               unsure: bool = True) -> list[tuple[Cell, float, float]]:
+                               unsure: bool = True,
+                               obstacles: list[MovingObstacle] | None = None) -> list[tuple[Cell, float, float]]:
         """Where the moving obstacles will be: ``(cell, t_from, t_to)`` for space-time planning.
 
         Along its straight track, the obstacle's centre is in a cell while its
@@ -234,8 +238,9 @@ class WorldView:
         window together with its neighbours within ``berth`` cells, up to
         ``horizon_s`` from now (`UNSURE_HORIZON_S` while its way is not known: a
         way fitted to two onsets may be a cell and its neighbour lit by one
-        echo). A turn the obstacle has not made yet is not foreseen: the sonar
-        sees it, and the fish replans.
+        echo; ``unsure=False`` leaves those out). A turn the obstacle has not
+        made yet is not foreseen: the sonar sees it, and the fish replans.
+        ``obstacles``: `moving_obstacles` at ``now``, when the caller has them.
         """
         out: dict[Cell, tuple[float, float]] = {}
 
@@ -247,7 +252,7 @@ class WorldView:
                         a, b = out.get(key, (lo, hi))
                         out[key] = (min(a, lo), max(b, hi))
 
-        for ob in self.moving_obstacles(now):
+        for ob in self.moving_obstacles(now) if obstacles is None else obstacles:
             (r, c), (vr, vc) = ob.rc, ob.velocity
             speed = math.hypot(vr, vc)
             if not (ob.heading_known or unsure):
@@ -343,7 +348,6 @@ class WorldView:
                 (change.blocked if blocked else change.cleared).add(cell)
                 appeared = bool(blocked) and now - self.free_at.get(cell, -math.inf) <= MOVING_WINDOW_S
                 self.changes.append((now, cell, bool(blocked), appeared))
-                self.moved_in[cell] = appeared
                 if blocked:
                     self.seen_at[cell] = now
         return change

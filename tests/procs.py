@@ -5,40 +5,19 @@ from __future__ import annotations
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
+# the ports the benchmarks use too (one copy); SITL's convention: fish i on base + 10 (i - 1)
+from companion.demo import free_base as free_port_base
+from companion.demo import free_port
+
 ROOT = Path(__file__).resolve().parent.parent
 
-
-def free_port() -> int:
-    """An ephemeral TCP port on loopback that was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_port_base(count: int, step: int = 10) -> int:
-    """A base port such that base + step*i is free for i in range(count) (SITL's port convention)."""
-    for _ in range(200):
-        base = free_port()
-        if base + step * count > 65000:
-            continue
-        ok = True
-        for i in range(count):
-            with socket.socket() as s:
-                try:
-                    s.bind(("127.0.0.1", base + step * i))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base
-    raise RuntimeError("no free port range found")
+__all__ = ["ROOT", "Proc", "free_port", "free_port_base", "python_module"]
 
 
 class Proc:
