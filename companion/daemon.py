@@ -38,11 +38,11 @@ from companion.mavlink import MODE_AUTO, MODE_POSHOLD
 from companion.mavlink.link import LinkError, VehicleLink
 from companion.mavlink.mission import MissionDownloadError, MissionItem, waypoint_items
 from companion.planner import PlanResult, plan_path
-from companion.planner.smoothing import segment_cells
-from companion.schedule import Schedule
+from companion.schedule import Point, Schedule
 from companion.world import BadScan, Change, Scan, WorldView
 
 log = logging.getLogger("shoal.companion")
+Stop = tuple[Point, float, float]  # a point the fish swims through (row, col), its arrival and departure
 
 TICK_S = 0.05
 POSE_PERIOD_S = 0.5
@@ -70,6 +70,10 @@ TIGHT_PAD_CELLS = 0.25
 # (it would wait to be hit): it replans at once, out of the obstacle's way.
 GET_AWAY_S = 6.0
 IN_THE_WAY_CELLS = 2  # the fish's cell and the first cells of its track ahead that count as its place
+# Every fish plans round the next this many cells of travel of every other fish, whatever their
+# priorities (`FleetState.respected`): a fish cannot get out of the way sooner than it can replan,
+# upload and turn.
+COMMIT_CELLS = 2.0
 MOVING_CHECK_S = 1.0  # fleet s between checks of the plan ahead against the moving obstacles' predictions
 AGENT_RESTART_S = 2.0
 # The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
@@ -218,8 +222,9 @@ class FishAgent:
                             {"algorithm": "resumed"}, [])
         self.mission_last_seq = len(items) - 1
         first, last = self._waypoint_times(result, self.link.fleet_time())
-        self.track, times = self._timed_track(result, first, last)
-        self.schedule = _schedule(result, first, last, 0.0)
+        stops = _stops(route, first, last, origin=self._position_rc())
+        self.track, times = _timed_track(stops)
+        self.schedule = Schedule(stops)
         self.plan = self._plan_payload("planned", result, self.track, times)
         self._publish_plan()
         self._set_state(RUNNING, f"resumed the vehicle's mission at item {current} of {len(items) - 1}, "
@@ -471,8 +476,18 @@ class FishAgent:
         return other["status"] in ("planned", "reached") and outranks(
             self.fleet.priority(them), them, self.fleet.priority(me), me)
 
+    def _commit_until(self, now: float) -> float:
+        """Until when (fleet clock) another fish's plan binds it (`COMMIT_CELLS`)."""
+        return now + COMMIT_CELLS * self.sec_per_cell
+
+    def _respected(self) -> list[dict]:
+        return self.fleet.plans_to_respect(self.fish.id, commit_until=self._commit_until(self.link.fleet_time()))
+
     def _check_conflict(self, other: dict) -> None:
-        if other not in self.fleet.plans_to_respect(self.fish.id):
+        if other != self.fleet.latest_plan(other["fish"]):
+            return  # a newer plan of that fish is in already
+        other = self.fleet.respected(self.fish.id, other, commit_until=self._commit_until(self.link.fleet_time()))
+        if other is None:
             return
         c = first_conflict(self._remaining_plan(), other, self._check_margin())
         if c is None:
@@ -548,7 +563,8 @@ class FishAgent:
             self.log.error("fish is off the grid at %s: cannot plan", list(start))
             return None
         t0 = self.link.fleet_time()
-        fleet = reservations_for(self.fleet.plans_to_respect(self.fish.id), t0, self.sec_per_cell,
+        fleet = reservations_for(self.fleet.plans_to_respect(self.fish.id, commit_until=self._commit_until(t0)),
+                                 t0, self.sec_per_cell,
                                  self.cfg.companion.safety_margin_s, wait_s=self.sec_per_cell)
         obstacles = self.world.moving_obstacles(t0)
         for ob in obstacles:
@@ -596,41 +612,15 @@ class FishAgent:
             first[c] = last[c] = t
         return first, last
 
-    def _timed_track(self, result: PlanResult, first: dict[Cell, float],
-                     last: dict[Cell, float]) -> tuple[list[Cell], list[float]]:
-        """The cells the fish sweeps along its waypoints, and when it enters each (fleet clock).
-
-        The fish swims the straight segments between waypoints, not the grid
-        path, so this (not ``result.cells``) is what the fleet must keep clear.
-        With reservations the planner's times give arrival and departure at each
-        waypoint (waits included); without, the fish leaves at t0 at its speed
-        (``first``/``last``: `_waypoint_times`).
-        """
-        wps = result.waypoints
-        cells, times = [wps[0]], [first[wps[0]]]
-        for a, b in zip(wps, wps[1:]):
-            ta, tb = last[a], first[b]
-            length = math.dist(a, b) or 1.0
-            swept = set(segment_cells(a, b)) | _band((a[0] + 0.5, a[1] + 0.5), b, TRACK_HALFWIDTH_CELLS)
-
-            def along(c, a=a, b=b, length=length):
-                return ((c[0] - a[0]) * (b[0] - a[0]) + (c[1] - a[1]) * (b[1] - a[1])) / (length * length)
-
-            for c in sorted(swept - {a}, key=along):
-                t = max(times[-1], ta + min(max(along(c), 0.0), 1.0) * (tb - ta))
-                if c != cells[-1]:
-                    cells.append(c)
-                    times.append(t)
-        return cells, times
-
     def _execute(self, result: PlanResult) -> None:
-        waypoints = result.waypoints[1:]  # the fish is in the first one
-        if _hold_times(result.cells, result.times, result.waypoints[:1])[0] > 0:
-            waypoints = result.waypoints  # it must wait where it is: a waypoint there carries the hold
-        elif not _clear_line(self.world.blocked, self._position_rc(), waypoints[0]):
-            # the plan's first segment starts at the cell centre; from where the fish really is,
-            # the straight line to the next waypoint would touch a blocked cell
-            waypoints = result.waypoints
+        origin = self._position_rc()
+        # the fish is in the first waypoint's cell and swims straight on from where it is, unless
+        via_start = (_hold_times(result.cells, result.times, result.waypoints[:1])[0] > 0  # it must wait there
+                     # the plan's first segment starts at the cell centre; from where the fish really is,
+                     # the straight line to the next waypoint would touch a blocked cell or another fish's cells
+                     or not _clear_line(self.world.blocked, origin, result.waypoints[1])
+                     or self._first_leg_conflict(result, origin) is not None)
+        waypoints = result.waypoints if via_start else result.waypoints[1:]
         holds = _hold_times(result.cells, result.times, waypoints)
         home = self.link.state.home
         items = waypoint_items([self.spec.cell_latlon(c) for c in waypoints], (home.lat, home.lon),
@@ -658,17 +648,31 @@ class FishAgent:
         self.mission_last_seq = len(items) - 1
         now = self.link.fleet_time()
         first, last = self._waypoint_times(result, now)
-        self.track, times = self._timed_track(result, first, last)
         # the route was timed from when planning began; the fish sets off only now, after the
         # upload (seconds of fleet time at a speedup), so publish when it will really be where
-        late = max(now - times[0], 0.0)
-        times = [t + late for t in times]
-        self.schedule = _schedule(result, first, last, late)
+        late = max(now - first[result.waypoints[0]], 0.0)
+        origin = self._position_rc()
+        stops = [(p, arr + late, dep + late)
+                 for p, arr, dep in _stops(result.waypoints, first, last, origin, via_start)]
+        self.track, times = _timed_track(stops)
+        self.schedule = Schedule(stops)
         self.plan = self._plan_payload("planned", result, self.track, times)
         self._publish_plan()
         self._set_state(RUNNING, f"plan {self.seq}: {len(waypoints)} waypoints")
-        if late > 0:
-            self._replan_if_conflicting(f"set off {late:.1f} s after planning")
+        self._replan_if_conflicting(f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:.1f} s after planning")
+
+    def _first_leg_conflict(self, result: PlanResult, origin: Point):
+        """The conflict, if any, of the line from ``origin`` to the second waypoint with the plans this
+        fish respects (the planner kept clear the line from the start cell's centre)."""
+        first, last = self._waypoint_times(result, self.link.fleet_time())
+        cells, times = _timed_track(_stops(result.waypoints, first, last, origin))
+        mine = {"fish": self.fish.id, "cells": cells, "times": times}
+        arrive = first[result.waypoints[1]]
+        for other in self._respected():
+            c = first_conflict(mine, other, self._check_margin())
+            if c is not None and c.t <= arrive:
+                return c
+        return None
 
     def _start_mission(self) -> None:
         st = self.link.state
@@ -736,7 +740,7 @@ class FishAgent:
 
     def _replan_if_conflicting(self, why: str) -> None:
         """After this fish's own plan moved in time: replan if it now conflicts with a plan it respects."""
-        for other in self.fleet.plans_to_respect(self.fish.id):
+        for other in self._respected():
             c = first_conflict(self.plan, other, self._check_margin())
             if c is not None:
                 self.request_conflict_replan(f"{why}: {c}", c)
@@ -864,23 +868,68 @@ def _drain(q: queue.Queue, limit: int = 500) -> list:
     return out
 
 
-def _band(rc: tuple[float, float], cell: Cell, halfwidth: float) -> set[Cell]:
-    """Cells touched by a band of ``halfwidth`` cells either side of the segment from point ``rc`` to a cell centre."""
-    tr, tc = cell[0] + 0.5, cell[1] + 0.5
-    length = math.hypot(tr - rc[0], tc - rc[1])
+def _centre(cell: Cell) -> Point:
+    return (cell[0] + 0.5, cell[1] + 0.5)
+
+
+def _cell_of(p: Point) -> Cell:
+    return (math.floor(p[0]), math.floor(p[1]))
+
+
+def _stops(waypoints: list[Cell], first: dict[Cell, float], last: dict[Cell, float],
+           origin: Point | None = None, via_start: bool = False) -> list[Stop]:
+    """The points the fish swims through, with arrival and departure times (fleet clock).
+
+    The waypoints' centres (``first``/``last``: `FishAgent._waypoint_times`);
+    with ``origin``, from where the fish really is: straight on to the second
+    waypoint, or back through the first one's centre when its mission has a
+    waypoint there (``via_start``). A fish sets off up to a cell from its start
+    cell's centre (it swims on while the plan is made and uploaded), and what
+    the fleet keeps clear must be the line it swims.
+    """
+    stops = [(_centre(c), first[c], last[c]) for c in waypoints]
+    if origin is None:
+        return stops
+    t = first[waypoints[0]]
+    return [(origin, t, t)] + (stops if via_start or len(stops) == 1 else stops[1:])
+
+
+def _timed_track(stops: list[Stop]) -> tuple[list[Cell], list[float]]:
+    """The cells the fish sweeps along its stops, and when it enters each (fleet clock).
+
+    The fish swims the straight segments between waypoints, not the grid path,
+    so this (not the planner's cells) is what the fleet must keep clear: every
+    cell a band `TRACK_HALFWIDTH_CELLS` either side of each segment touches,
+    entered when the fish's projection on the segment reaches the cell centre's
+    (at least when the cell before it was entered), leaving at each stop's
+    departure time (waits included).
+    """
+    cells, times = [_cell_of(stops[0][0])], [stops[0][1]]
+    for (a, _, ta), (b, tb, _) in zip(stops, stops[1:]):
+        dr, dc = b[0] - a[0], b[1] - a[1]
+        length2 = dr * dr + dc * dc or 1.0
+
+        def along(c: Cell, a=a, dr=dr, dc=dc, length2=length2) -> float:
+            return min(max(((c[0] + 0.5 - a[0]) * dr + (c[1] + 0.5 - a[1]) * dc) / length2, 0.0), 1.0)
+
+        for c in sorted(_band(a, b, TRACK_HALFWIDTH_CELLS) - {_cell_of(a)}, key=along):
+            if c != cells[-1]:
+                cells.append(c)
+                times.append(max(times[-1], ta + along(c) * (tb - ta)))
+    return cells, times
+
+
+def _band(a: Point, b: Point, halfwidth: float) -> set[Cell]:
+    """Cells touched by a band of ``halfwidth`` (< 0.5) cells either side of the segment from point a to b."""
+    length = math.dist(a, b)
     if length < 1e-9:
-        return {(math.floor(rc[0]), math.floor(rc[1]))}
-    bearing = math.atan2(tc - rc[1], -(tr - rc[0]))
-    pr, pc = (tc - rc[1]) / length * halfwidth, (tr - rc[0]) / length * halfwidth  # perpendicular offset
+        return {_cell_of(a)}
+    bearing = math.atan2(b[1] - a[1], -(b[0] - a[0]))
+    pr, pc = (b[1] - a[1]) / length * halfwidth, (b[0] - a[0]) / length * halfwidth  # perpendicular offset
     out = set()
     for side in (-1.0, 0.0, 1.0):
-        out.update(c for c, _ in ray_cells(rc[0] + side * pr, rc[1] - side * pc, bearing, length))
+        out.update(c for c, _ in ray_cells(a[0] + side * pr, a[1] - side * pc, bearing, length))
     return out
-
-
-def _schedule(result: PlanResult, first: dict[Cell, float], last: dict[Cell, float], late: float) -> Schedule:
-    """The waypoint schedule the fish's lag is measured against (`companion.schedule`), ``late`` seconds on."""
-    return Schedule([((c[0] + 0.5, c[1] + 0.5), first[c] + late, last[c] + late) for c in result.waypoints])
 
 
 def _clear_line(grid: np.ndarray, rc: tuple[float, float], cell: Cell, halfwidth: float = 0.25) -> bool:
@@ -891,9 +940,9 @@ def _clear_line(grid: np.ndarray, rc: tuple[float, float], cell: Cell, halfwidth
     that matters.
     """
     rows, cols = grid.shape
-    here = (math.floor(rc[0]), math.floor(rc[1]))
+    here = _cell_of(rc)
     return all(0 <= r < rows and 0 <= c < cols and not grid[r, c]
-               for r, c in _band(rc, cell, halfwidth) if (r, c) != here)
+               for r, c in _band(rc, _centre(cell), halfwidth) if (r, c) != here)
 
 
 def _distance_to_track(rc: tuple[float, float], track: list[Cell]) -> float:

@@ -3,7 +3,8 @@
 A plan's ``cells``/``times`` (fleet clock) say that the fish occupies
 ``cells[k]`` from ``times[k]`` to ``times[k+1]``; the last cell (its goal, or
 where it holds) from its time on, for good. Widened by the safety margin m,
-each becomes a reservation ``(cell, times[k] - m, times[k+1] + m)``.
+each becomes a reservation ``(cell, times[k] - m, times[k+1] + m)``. A
+plan's committed part (`committed`) ends at its ``until`` instead.
 
 Conflicts (SPEC section 6): two fish in the same cell at overlapping
 (widened) times, or two fish swapping adjacent cells in the same interval.
@@ -15,14 +16,19 @@ cooperative A*), so the fleet's first plans need no replans among themselves.
 Fleet rule: a fish plans around the plans of every fish with a higher
 priority (lower number first, ties by lower id) and around every fish that
 is not moving (holding, no path, reached, or a lost fish's last plan until it
-is released). A fish whose current plan conflicts with a higher-priority plan
-that arrives later replans. Priorities form a strict order, so the fish with
+is released), and round the committed part of every other fish's plan: the
+cells it enters in the next seconds, which it cannot get out of sooner
+than it can replan and turn, whatever its priority (a fish that replans for
+a rock must not route through the cell a lower-priority fish is crossing). A
+fish whose current plan conflicts with a plan it respects that arrives later
+replans. Priorities form a strict order, so the fish with
 the highest priority never yields and every replan is caused by a plan higher
 up: the fleet settles after at most one round per priority level.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 import time
@@ -51,9 +57,26 @@ def occupancy(plan: dict, margin_s: float) -> list[tuple[Cell, float, float]]:
     out = []
     for k, cell in enumerate(cells):
         t_in = times[k]
-        t_out = times[k + 1] if k + 1 < len(cells) else math.inf
+        t_out = times[k + 1] if k + 1 < len(cells) else plan.get("until", math.inf)
         out.append(((int(cell[0]), int(cell[1])), t_in - margin_s, t_out + margin_s))
     return out
+
+
+def committed(plan: dict, until: float) -> dict:
+    """The part of a moving plan its fish is bound to by ``until`` (fleet clock): the cells it enters
+    by then, the last one held until the plan leaves it (key ``until``), not for good.
+
+    >>> p = {"fish": 2, "cells": [[0, 0], [0, 1], [0, 2]], "times": [10.0, 11.0, 12.0]}
+    >>> committed(p, 11.5)["cells"], committed(p, 11.5)["until"]
+    ([[0, 0], [0, 1]], 12.0)
+    >>> committed(p, 20.0) is p
+    True
+    """
+    times = plan["times"]
+    n = max(bisect.bisect_right(times, until), 1)
+    if n >= len(times):
+        return plan
+    return {**plan, "cells": plan["cells"][:n], "times": times[:n], "until": times[n]}
 
 
 def reservations_for(plans, t0: float, sec_per_cell: float, margin_s: float, wait_s: float = 1.0) -> Reservations:
@@ -167,21 +190,29 @@ class FleetState:
             peer.alive = alive
             peer.lost_since = None if alive else (now if now is not None else time.monotonic())
 
-    def plans_to_respect(self, fish: int, now_mono: float | None = None) -> list[dict]:
-        """Plans fish must plan around: higher-priority ones and every non-moving fish's."""
-        now_mono = time.monotonic() if now_mono is None else now_mono
-        me = (self.priority(fish), fish)
-        out = []
+    def plans_to_respect(self, fish: int, now_mono: float | None = None,
+                         commit_until: float | None = None) -> list[dict]:
+        """What fish must plan around (`respected`) of every other fish's latest plan."""
         with self._lock:
-            for peer in self.peers.values():
-                if peer.fish == fish or peer.plan is None or not peer.plan["cells"]:
-                    continue
-                if peer.lost_since is not None and now_mono - peer.lost_since > self.release_after_s:
-                    continue  # released: its last plan no longer holds its cells
-                still = peer.plan["status"] != MOVING
-                if still or (peer.priority, peer.fish) < me:
-                    out.append(peer.plan)
-        return out
+            plans = [p.plan for p in self.peers.values() if p.fish != fish and p.plan is not None]
+        return [r for r in (self.respected(fish, p, now_mono, commit_until) for p in plans) if r is not None]
+
+    def respected(self, fish: int, plan: dict, now_mono: float | None = None,
+                  commit_until: float | None = None) -> dict | None:
+        """What of another fish's plan fish must plan around: all of it when that fish outranks it or
+        is not moving; else its part committed by ``commit_until`` (fleet clock; None: nothing).
+        Nothing of a lost fish's plan once it is released."""
+        now_mono = time.monotonic() if now_mono is None else now_mono
+        other = plan["fish"]
+        if other == fish or not plan["cells"]:
+            return None
+        with self._lock:
+            peer = self._peer(other)
+            if peer.lost_since is not None and now_mono - peer.lost_since > self.release_after_s:
+                return None  # released: its last plan no longer holds its cells
+        if plan["status"] != MOVING or outranks(peer.priority, other, self.priority(fish), fish):
+            return plan
+        return None if commit_until is None else committed(plan, commit_until)
 
     def positions(self, exclude: int) -> list[Cell]:
         """Last known cells of the other fish (their sonar echoes are not obstacles)."""

@@ -2,7 +2,7 @@
 
 import math
 
-from companion.fleet import FleetState, first_conflict, occupancy, outranks
+from companion.fleet import FleetState, committed, first_conflict, occupancy, outranks
 
 
 def plan(fish, cells, times, status="planned", seq=1):
@@ -84,6 +84,24 @@ def test_plans_to_respect_higher_priority_and_every_still_fish():
     assert fs.plans_to_respect(2, now_mono=0.0) == [p3]
     assert fs.plans_to_respect(1, now_mono=0.0) == [p2, p3]
     assert fs.plans_to_respect(3, now_mono=0.0) == [p1, p2]
+
+
+def test_a_lower_priority_fish_is_respected_for_its_committed_cells_only():
+    fs = FleetState({}, release_after_s=30.0)
+    p2 = plan(2, [(0, 0), (0, 1), (0, 2), (0, 3)], [10.0, 11.0, 12.0, 13.0])
+    fs.update_plan(p2)
+    assert fs.plans_to_respect(1, now_mono=0.0) == []  # no commitment asked: the old rule
+    (bound,) = fs.plans_to_respect(1, now_mono=0.0, commit_until=11.5)
+    assert bound["cells"] == [[0, 0], [0, 1]]
+    # cell [0, 1] is held until fish 2 leaves it at 12 s (widened by the margin), not for good
+    assert occupancy(bound, 0.5) == [((0, 0), 9.5, 11.5), ((0, 1), 10.5, 12.5)]
+    assert fs.plans_to_respect(3, now_mono=0.0, commit_until=11.5) == [p2]  # fish 2 outranks 3: all of it
+
+
+def test_committed_part_of_a_plan_starting_later_is_its_first_cell():
+    p = plan(2, [(0, 0), (0, 1)], [10.0, 11.0])
+    assert committed(p, 5.0)["cells"] == [[0, 0]]
+    assert committed(p, 5.0)["until"] == 11.0
 
 
 def test_priority_defaults_to_id():
@@ -183,3 +201,19 @@ def test_after_the_wait_a_fish_waits_only_for_the_fish_that_are_up():
     assert state.waiting_for(3, live_only=True) == [2]
     state.set_alive(2, False)
     assert state.waiting_for(3, live_only=True) == []
+
+
+def test_a_track_is_published_from_where_the_fish_sets_off():
+    from companion.daemon import _stops, _timed_track
+
+    first = last = {(0, 0): 10.0, (0, 4): 15.0}
+    # from the start cell's centre due east along row 0: five cells, one every 1.25 s
+    assert _timed_track(_stops([(0, 0), (0, 4)], first, last)) == (
+        [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4)], [10.0, 11.25, 12.5, 13.75, 15.0])
+    # the fish is near the bottom of its cell (row 0.9): the line it swims to (0.5, 4.5) is within
+    # 0.35 cells of row 1 up to column 3, so those cells of row 1 are published too
+    cells, _ = _timed_track(_stops([(0, 0), (0, 4)], first, last, origin=(0.9, 0.5)))
+    assert set(cells) == {(0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 0), (1, 1), (1, 2), (1, 3)}
+    # back through the start cell's centre first: row 0 only
+    cells, _ = _timed_track(_stops([(0, 0), (0, 4)], first, last, origin=(0.9, 0.5), via_start=True))
+    assert cells == [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4)]
