@@ -14,6 +14,8 @@ plans heard:
   route shifted in time, is counted apart) and the sum of the planner's
   ``elapsed_s`` over all computed plans;
 * replans per fish (the companion's own count in its last plan);
+* the closest approach of any two fish (centres, from the ground-truth log): the
+  margin left above a collision, which is under half a cell;
 * wall and simulated time.
 
 Writes ``bench-fleet.json``, ``plans.jsonl``, ``sitl.log``, ``companion.log``
@@ -30,6 +32,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import json
+import math
 import queue
 import re
 import subprocess
@@ -98,6 +101,25 @@ def planned_cell(plan: dict, t: float) -> list[int]:
     """The cell a plan has its fish in at fleet time ``t``."""
     k = bisect.bisect_right(plan["times"], t) - 1
     return plan["cells"][max(k, 0)]
+
+
+def closest_approach(log_path: Path) -> dict | None:
+    """The two fish that came closest (centre to centre, metres) in a ground-truth log, and when."""
+    best, tick, t_tick = None, {}, None
+    with log_path.open(encoding="utf-8") as f:
+        for line in f:
+            r = json.loads(line)
+            if "north" not in r:
+                continue
+            if r["t"] != t_tick:
+                tick, t_tick = {}, r["t"]
+            here = (r["north"], r["east"])
+            for other, there in tick.items():
+                d = math.dist(here, there)
+                if best is None or d < best["distance_m"]:
+                    best = {"distance_m": round(d, 3), "t": r["t"], "fish": sorted((r["fish"], other))}
+            tick[r["fish"]] = here
+    return best
 
 
 def explain_collisions(events: list[dict], plans: list[dict], unix_start_s: float) -> list[str]:
@@ -233,6 +255,7 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
         return 1
     truth = json.loads(summary_path.read_text())
     done = computed(plans)
+    closest = closest_approach(out / "sitl-log.jsonl")
     per_fish = {}
     for fid in sorted(goals):
         s = truth["fish"].get(str(fid), {})
@@ -252,7 +275,8 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
         "collisions": truth["collisions"], "all_arrived": all(v["arrived"] for v in per_fish.values()),
         "plans_heard": len(plans), "plans_computed": len(done),
         "planning_s_total": round(sum(v["planning_s"] for v in per_fish.values()), 3),
-        "replans_total": sum(v["replans"] or 0 for v in per_fish.values()), "per_fish": per_fish,
+        "replans_total": sum(v["replans"] or 0 for v in per_fish.values()), "closest_approach": closest,
+        "per_fish": per_fish,
     }
     (out / "bench-fleet.json").write_text(json.dumps(report, indent=1) + "\n")
     print(f"bench_fleet: {report['fish']} fish, speedup {speedup:g}, {processes} companion process"
@@ -261,6 +285,9 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
           f"all arrived: {'yes' if report['all_arrived'] else 'NO'}")
     print(f"  plans heard {report['plans_heard']}, computed {report['plans_computed']}, "
           f"total planning time {report['planning_s_total']:.3f} s, replans {report['replans_total']}")
+    if closest is not None:
+        print(f"  closest approach {closest['distance_m']:.2f} m (fish {closest['fish'][0]} and "
+              f"{closest['fish'][1]}, t={closest['t']:.1f} s)")
     print(f"{'fish':>4} {'arrived':>7} {'final':>9} {'coll':>4} {'computed':>8} {'retimed':>7} {'replans':>7} "
           f"{'plan(ms)':>8} {'swum(m)':>7}")
     for fid, v in per_fish.items():
@@ -309,7 +336,9 @@ def run_fleet(opts: BenchOptions, progress: Progress) -> BenchOutput:
                        f"{report['sim_time_s']:.0f} s simulated; collisions from the emulator's summary; planning "
                        f"is the sum of the planner's time over each fish's computed plans (re-timed plans are "
                        f"republished without planning).")
-    measured = (f"{report['collisions']} collisions, {arrived}/{len(per_fish)} arrived; total planning "
+    closest = report.get("closest_approach") or {}
+    measured = (f"{report['collisions']} collisions, {arrived}/{len(per_fish)} arrived; closest approach "
+                f"{closest.get('distance_m', float('nan')):.2f} m; total planning "
                 f"{report['planning_s_total']:.2f} s over {report['plans_computed']} plans; replans per fish "
                 f"{min(replans)}-{max(replans)} (speedup {BENCH_SPEEDUP:g}, one run)")
     passed = report["all_arrived"] and report["collisions"] == 0

@@ -1,5 +1,6 @@
 """Reservations, conflicts and the fleet priority rule (companion.fleet), on plans checkable by hand."""
 
+import json
 import math
 
 from companion.fleet import FleetState, committed, first_conflict, occupancy, outranks
@@ -164,6 +165,20 @@ def test_bench_fleet_explains_a_collision_with_the_plans_followed():
     ]
     # computed plans: fish 2's 'reached' is not a plan it computed
     assert [(p["fish"], p["seq"]) for p in computed(plans)] == [(1, 1), (2, 1)]
+
+
+def test_bench_fleet_closest_approach_is_over_fish_at_the_same_tick(tmp_path):
+    from companion.bench_fleet import closest_approach
+
+    rows = [{"t": 0.0, "fish": 1, "north": 0.0, "east": 0.0}, {"t": 0.0, "fish": 2, "north": 0.0, "east": 3.0},
+            {"t": 0.0, "fish": 3, "north": 4.0, "east": 0.0},
+            {"t": 0.1, "event": "mission_complete", "fish": 3},
+            {"t": 0.1, "fish": 1, "north": 0.0, "east": 1.0}, {"t": 0.1, "fish": 2, "north": 0.0, "east": 2.2},
+            # fish 3 at fish 1's old place a tick later is no approach
+            {"t": 0.2, "fish": 3, "north": 0.0, "east": 1.0}, {"t": 0.2, "fish": 2, "north": 0.0, "east": 5.0}]
+    log = tmp_path / "log.jsonl"
+    log.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert closest_approach(log) == {"distance_m": 1.2, "t": 0.1, "fish": [1, 2]}
 
 
 def test_bench_fleet_deals_fish_to_processes_and_rewrites_their_endpoints():
