@@ -136,6 +136,10 @@ def validate_plan(d: dict) -> dict:
             raise PayloadError(f"{s}: waypoints[{i}] needs lat, lon, depth, row, col")
     _need(d, "length_m", (int, float), s)
     _need(d, "planner", dict, s)
+    known = d.get("planned_round")  # optional: the plans (fish id -> seq) this route keeps clear of
+    if known is not None and not (isinstance(known, dict) and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in known.values())):
+        raise PayloadError(f"{s}: planned_round must map fish ids to plan seqs, got {known!r:.60}")
     return d
 
 

@@ -152,6 +152,7 @@ class FishAgent:
         self.start_by: float | None = None  # waiting to plan the first route until then at most
         self.observe_until = 0.0  # fleet time: a stopped fish replans only after watching until then
         self.planned_round_moving = True  # the plan keeps out of moving obstacles' predicted cells
+        self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
         self._last_moving_check = 0.0  # fleet time
 
     # ---- the loop ----------------------------------------------------------
@@ -220,6 +221,7 @@ class FishAgent:
             return False
         result = PlanResult("ok", route, path_length(route), route, path_length(route), -1, [], 0.0, None,
                             {"algorithm": "resumed"}, [])
+        self.planned_round = None  # not known: fish it runs into give way as if it could not
         self.mission_last_seq = len(items) - 1
         first, last = self._waypoint_times(result, self.link.fleet_time())
         stops = _stops(route, first, last, origin=self._position_rc())
@@ -480,13 +482,29 @@ class FishAgent:
         """Until when (fleet clock) another fish's plan binds it (`COMMIT_CELLS`)."""
         return now + COMMIT_CELLS * self.sec_per_cell
 
-    def _respected(self) -> list[dict]:
-        return self.fleet.plans_to_respect(self.fish.id, commit_until=self._commit_until(self.link.fleet_time()))
+    def _binding(self, other: dict) -> dict | None:
+        """What of another fish's plan this fish's published plan must keep clear of (`FleetState.respected`).
+
+        Not the committed cells of a lower-priority fish that planned without
+        this fish's current plan (its ``planned_round`` has another seq of it):
+        that fish replans round this plan when it hears it, and two fish that
+        replanned at once must not both give way again. One that planned round
+        it and still runs into it cannot get out of the way in time.
+        """
+        me, them = self.fish.id, other["fish"]
+        bound = self.fleet.respected(me, other, commit_until=self._commit_until(self.link.fleet_time()))
+        if bound is None or other["status"] != MOVING or outranks(
+                self.fleet.priority(them), them, self.fleet.priority(me), me):
+            return bound
+        known = other.get("planned_round")
+        if known is not None and known.get(str(me)) != self.plan["seq"]:
+            return None
+        return bound
 
     def _check_conflict(self, other: dict) -> None:
         if other != self.fleet.latest_plan(other["fish"]):
             return  # a newer plan of that fish is in already
-        other = self.fleet.respected(self.fish.id, other, commit_until=self._commit_until(self.link.fleet_time()))
+        other = self._binding(other)
         if other is None:
             return
         c = first_conflict(self._remaining_plan(), other, self._check_margin())
@@ -563,8 +581,9 @@ class FishAgent:
             self.log.error("fish is off the grid at %s: cannot plan", list(start))
             return None
         t0 = self.link.fleet_time()
-        fleet = reservations_for(self.fleet.plans_to_respect(self.fish.id, commit_until=self._commit_until(t0)),
-                                 t0, self.sec_per_cell,
+        respected = self.fleet.plans_to_respect(self.fish.id, commit_until=self._commit_until(t0))
+        self.planned_round = {str(p["fish"]): p["seq"] for p in respected}
+        fleet = reservations_for(respected, t0, self.sec_per_cell,
                                  self.cfg.companion.safety_margin_s, wait_s=self.sec_per_cell)
         obstacles = self.world.moving_obstacles(t0)
         for ob in obstacles:
@@ -668,7 +687,7 @@ class FishAgent:
         cells, times = _timed_track(_stops(result.waypoints, first, last, origin))
         mine = {"fish": self.fish.id, "cells": cells, "times": times}
         arrive = first[result.waypoints[1]]
-        for other in self._respected():
+        for other in self.fleet.plans_to_respect(self.fish.id, commit_until=self._commit_until(self.link.fleet_time())):
             c = first_conflict(mine, other, self._check_margin())
             if c is not None and c.t <= arrive:
                 return c
@@ -740,8 +759,9 @@ class FishAgent:
 
     def _replan_if_conflicting(self, why: str) -> None:
         """After this fish's own plan moved in time: replan if it now conflicts with a plan it respects."""
-        for other in self._respected():
-            c = first_conflict(self.plan, other, self._check_margin())
+        for fish in self.fleet.peers_with_plans(exclude=self.fish.id):
+            other = self._binding(self.fleet.latest_plan(fish))
+            c = None if other is None else first_conflict(self.plan, other, self._check_margin())
             if c is not None:
                 self.request_conflict_replan(f"{why}: {c}", c)
                 return
@@ -814,6 +834,7 @@ class FishAgent:
                         "iterations": r.params.get("iterations"), "best_iteration": r.best_iteration,
                         "rho_final": r.rho_final, "elapsed_s": r.elapsed_s},
             "replans": self.replans,
+            **({} if self.planned_round is None else {"planned_round": self.planned_round}),
         }
 
     def _still_payload(self, status: str, cell: Cell) -> dict:

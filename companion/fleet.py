@@ -197,6 +197,10 @@ class FleetState:
             plans = [p.plan for p in self.peers.values() if p.fish != fish and p.plan is not None]
         return [r for r in (self.respected(fish, p, now_mono, commit_until) for p in plans) if r is not None]
 
+    def peers_with_plans(self, exclude: int) -> list[int]:
+        with self._lock:
+            return [p.fish for p in self.peers.values() if p.fish != exclude and p.plan is not None]
+
     def respected(self, fish: int, plan: dict, now_mono: float | None = None,
                   commit_until: float | None = None) -> dict | None:
         """What of another fish's plan fish must plan around: all of it when that fish outranks it or

@@ -55,11 +55,19 @@ def test_valid_plan_passes_and_unknown_fields_are_ignored():
     ("waypoints", [{"lat": 1.0}], "waypoints[0]"),
     ("length_m", None, "'length_m'"),
     ("planner", [], "'planner'"),
+    ("planned_round", [3], "planned_round"),
+    ("planned_round", {"3": "17"}, "planned_round"),
 ])
 def test_validate_plan_errors_name_the_field(field, value, words):
     with pytest.raises(PayloadError) as exc:
         validate_plan(good_plan(**{field: value}))
     assert words in str(exc.value)
+
+
+def test_planned_round_is_optional():
+    assert "planned_round" not in good_plan()
+    d = good_plan(planned_round={"3": 1797309898263})
+    assert validate_plan(d) is d
 
 
 def test_validate_plan_missing_field_is_named():

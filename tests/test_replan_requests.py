@@ -7,6 +7,7 @@ are never touched (replan() is stubbed where the rate limit lets one through).
 import math
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -78,3 +79,27 @@ def test_an_obstacle_another_fish_reports_next_to_itself_is_merged(agent, monkey
     agent.events.put(("obstacles", {"fish": 2, "cells": [[12, 12]], "cleared": []}))
     agent._ingest_events()
     assert agent.world.blocked[12, 12]
+
+
+def test_a_lower_priority_fish_binds_only_when_it_planned_round_this_fishs_current_plan(agent):
+    agent.link = SimpleNamespace(fleet_time=lambda: 100.0)  # the fleet clock is all this reads of the link
+    agent.plan = {"fish": 1, "seq": 7, "status": "planned", "cells": [[0, 0]], "times": [100.0]}
+    cells, times = [[5, 0], [5, 1], [5, 2], [5, 3], [5, 4]], [100.0, 101.0, 102.0, 103.0, 104.0]
+
+    def other(**extra):
+        p = {"fish": 2, "seq": 3, "status": "planned", "cells": cells, "times": times, **extra}
+        agent.fleet.update_plan(p)
+        return p
+
+    # fish 2 (lower priority) planned round plan 7 of fish 1 and still runs into it: it cannot give
+    # way in time, so fish 1 keeps clear of its next 2 cells of travel (2.5 s at 0.8 m/s)
+    bound = agent._binding(other(planned_round={"1": 7}))
+    assert bound["cells"] == [[5, 0], [5, 1], [5, 2]] and bound["until"] == 103.0
+    # it planned round an older plan of fish 1 (both replanned at once): it gives way on hearing plan 7
+    assert agent._binding(other(planned_round={"1": 6})) is None
+    assert agent._binding(other(planned_round={})) is None
+    # a plan that does not say what it planned round (a resumed mission) binds
+    assert agent._binding(other())["cells"] == [[5, 0], [5, 1], [5, 2]]
+    # a fish that stopped binds with all its plan, whatever it planned round
+    still = other(status="no_path", planned_round={})
+    assert agent._binding(still) is still
