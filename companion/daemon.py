@@ -758,7 +758,8 @@ class FishAgent:
         self._replan_if_conflicting(f"running {lag:+.1f} s off schedule")
 
     def _replan_if_conflicting(self, why: str) -> None:
-        """After this fish's own plan moved in time: replan if it now conflicts with a plan it respects."""
+        """After this fish published a plan re-timed, or set off from where it really is: replan if that
+        conflicts with what binds it (`_binding`)."""
         for fish in self.fleet.peers_with_plans(exclude=self.fish.id):
             other = self._binding(self.fleet.latest_plan(fish))
             c = None if other is None else first_conflict(self.plan, other, self._check_margin())
@@ -838,12 +839,16 @@ class FishAgent:
         }
 
     def _still_payload(self, status: str, cell: Cell) -> dict:
+        """A plan that holds ``cell`` and every cell within `TRACK_HALFWIDTH_CELLS` of where the fish is, for good."""
         self.seq += 1
         lat, lon = self.spec.cell_latlon(cell)
+        near = {c for c in _cells_near(self._position_rc(), TRACK_HALFWIDTH_CELLS) if self.spec.contains(c)}
+        cells = sorted(near - {cell}) + [cell]
+        now = self.link.fleet_time()
         return {
             "schema": busmod.SCHEMA_PLAN, "fleet": self.cfg.fleet, "fish": self.fish.id, "seq": self.seq,
-            "stamp": self.link.fleet_time(), "status": status, "start": list(cell), "goal": list(self.goal),
-            "cells": [list(cell)], "times": [self.link.fleet_time()],
+            "stamp": now, "status": status, "start": list(cell), "goal": list(self.goal),
+            "cells": [list(c) for c in cells], "times": [now] * len(cells),
             "waypoints": [{"lat": lat, "lon": lon, "depth": self.spec.depth_m, "row": cell[0], "col": cell[1]}],
             "length_m": 0.0, "planner": {}, "replans": self.replans,
         }
@@ -938,6 +943,24 @@ def _timed_track(stops: list[Stop]) -> tuple[list[Cell], list[float]]:
                 cells.append(c)
                 times.append(max(times[-1], ta + along(c) * (tb - ta)))
     return cells, times
+
+
+def _cells_near(p: Point, radius: float) -> set[Cell]:
+    """Cells closer than ``radius`` (< 1) to point p: its own, and up to three round a corner it is near.
+
+    >>> sorted(_cells_near((0.5, 0.5), 0.35)), sorted(_cells_near((0.9, 0.2), 0.35))
+    ([(0, 0)], [(0, -1), (0, 0), (1, -1), (1, 0)])
+    """
+    r, c = _cell_of(p)
+    out = set()
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            # distance from p to the square of cell (r + dr, c + dc), per axis
+            gr = max(r + dr - p[0], 0.0, p[0] - (r + dr + 1))
+            gc = max(c + dc - p[1], 0.0, p[1] - (c + dc + 1))
+            if math.hypot(gr, gc) < radius:
+                out.add((r + dr, c + dc))
+    return out
 
 
 def _band(a: Point, b: Point, halfwidth: float) -> set[Cell]:

@@ -4,7 +4,11 @@ A plan's ``cells``/``times`` (fleet clock) say that the fish occupies
 ``cells[k]`` from ``times[k]`` to ``times[k+1]``; the last cell (its goal, or
 where it holds) from its time on, for good. Widened by the safety margin m,
 each becomes a reservation ``(cell, times[k] - m, times[k+1] + m)``. A
-plan's committed part (`committed`) ends at its ``until`` instead.
+plan's committed part (`committed`) ends at its ``until`` instead. A plan
+that is not moving (no_path, holding, reached) holds every one of its cells
+for good: the cells round the point where its fish stopped, which can be
+anywhere in its cell (to a reader that holds only the last cell for good, as
+SPEC section 6 reads, the others are held for an instant: nothing is lost).
 
 Conflicts (SPEC section 6): two fish in the same cell at overlapping
 (widened) times, or two fish swapping adjacent cells in the same interval.
@@ -54,10 +58,11 @@ class Conflict:
 def occupancy(plan: dict, margin_s: float) -> list[tuple[Cell, float, float]]:
     """The widened occupancy intervals of a plan (see module docstring)."""
     cells, times = plan["cells"], plan["times"]
+    still = plan.get("status", MOVING) != MOVING
     out = []
     for k, cell in enumerate(cells):
         t_in = times[k]
-        t_out = times[k + 1] if k + 1 < len(cells) else plan.get("until", math.inf)
+        t_out = math.inf if still else times[k + 1] if k + 1 < len(cells) else plan.get("until", math.inf)
         out.append(((int(cell[0]), int(cell[1])), t_in - margin_s, t_out + margin_s))
     return out
 
@@ -104,6 +109,8 @@ def first_conflict(mine: dict, other: dict, margin_s: float) -> Conflict | None:
 
 def _swaps(a: dict, b: dict) -> list[Conflict]:
     """a moves c1 -> c2 while b moves c2 -> c1 over overlapping step intervals."""
+    if a.get("status", MOVING) != MOVING or b.get("status", MOVING) != MOVING:
+        return []  # a fish that is not moving swaps with nobody
     steps_b = {}
     for k in range(len(b["cells"]) - 1):
         steps_b.setdefault((tuple(b["cells"][k]), tuple(b["cells"][k + 1])), []).append(

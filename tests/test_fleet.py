@@ -232,3 +232,17 @@ def test_a_track_is_published_from_where_the_fish_sets_off():
     # back through the start cell's centre first: row 0 only
     cells, _ = _timed_track(_stops([(0, 0), (0, 4)], first, last, origin=(0.9, 0.5), via_start=True))
     assert cells == [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4)]
+
+
+def test_a_fish_that_is_not_moving_holds_all_its_cells_for_good():
+    p = plan(3, [(4, 4), (4, 5), (5, 5)], [20.0, 20.0, 20.0], status="no_path")
+    assert occupancy(p, 1.0) == [((4, 4), 19.0, math.inf), ((4, 5), 19.0, math.inf), ((5, 5), 19.0, math.inf)]
+    # a fish passing the corner cell [4, 5] long after it stopped runs into it
+    passing = plan(1, [(3, 5), (4, 5), (4, 6)], [100.0, 101.0, 102.0])
+    c = first_conflict(passing, p, 1.0)
+    assert (c.kind, c.cell, c.other) == ("vertex", (4, 5), 3)
+    # and it swaps with nobody: [4, 4] -> [4, 5] is not a step of a fish that stands still
+    from companion.fleet import _swaps
+
+    assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), p) == []
+    assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), {**p, "status": "planned"}) != []
