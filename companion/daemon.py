@@ -655,8 +655,12 @@ class FishAgent:
         self.log.info("uploaded %d items in %.0f ms (%d retries)", len(items), upload.elapsed_s * 1e3,
                       upload.retries)
         if not _clear_line(self.world.blocked, self._position_rc(), waypoints[0]):
-            # the fish swam on during the upload and the new first segment is no longer clear from there
-            self.request_replan("moved during the upload", now=time.monotonic(), urgent_at=-math.inf)
+            # the fish swam on during the upload and the new first segment is no longer clear from there:
+            # starting the mission would take it through a blocked cell, so it stops and plans from here
+            # (at speedup 4 on a loaded machine fish set off seconds after planning and hit charted rocks)
+            self._stop("moved during the upload: the way to the first waypoint is no longer clear", observe_s=0.0)
+            self.request_replan("moved during the upload", now=time.monotonic(), urgent_at=-math.inf, delay_s=0.0)
+            return
         try:
             self._start_mission()
         except LinkError as exc:  # CommandRejected and CommandTimeout too
