@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import logging
 import math
 import queue
@@ -49,6 +50,9 @@ POSE_PERIOD_S = 0.5
 PLAN_REPEAT_S = 2.0
 STATUS_PERIOD_S = 5.0
 REACHED_RADIUS_CELLS = 0.5
+# The track ahead this far (cell centres within this many cells of the fish, up to the first farther
+# one) is close: an obstacle next to it there may step onto it. Counted in distance, not track cells:
+# a published track also lists the band cells either side, and round where the fish set off.
 CLOSE_AHEAD_CELLS = 6
 # An obstacle found this close (cell centre to fish, in cells) in front of the fish stops the fish
 # (POSHOLD) at once, before the replan: at 0.8 m/s the fish would be in it before a new mission
@@ -358,7 +362,11 @@ class FishAgent:
         ahead = self._remaining_track()
         # close ahead, a cell next to the track counts too: a moving obstacle may step onto it
         close = {(r + dr, c + dc) for r, c in change.blocked for dr in (-1, 0, 1) for dc in (-1, 0, 1)}
-        hit = near.intersection(ahead) | close.intersection(ahead[:CLOSE_AHEAD_CELLS])
+        hit = near.intersection(ahead)
+        if ahead:
+            here = self._position_rc()
+            hit |= close.intersection(itertools.takewhile(
+                lambda c: math.dist(_centre(c), here) <= CLOSE_AHEAD_CELLS, ahead))
         if not hit:
             crossing = self._moving_crossing() if change.blocked else None
             if crossing is not None:
