@@ -499,10 +499,9 @@ class FishAgent:
         replanned at once must not both give way again. One that planned round
         it and still runs into it cannot get out of the way in time.
         """
-        me, them = self.fish.id, other["fish"]
+        me = self.fish.id
         bound = self.fleet.respected(me, other, commit_until=self._commit_until(self.link.fleet_time()))
-        if bound is None or other["status"] != MOVING or outranks(
-                self.fleet.priority(them), them, self.fleet.priority(me), me):
+        if bound is None or self.fleet.respects_all(me, other):
             return bound
         known = other.get("planned_round")
         if known is not None and known.get(str(me)) != self.plan["seq"]:
@@ -772,8 +771,8 @@ class FishAgent:
     def _replan_if_conflicting(self, why: str) -> None:
         """After this fish published a plan re-timed, or set off from where it really is: replan if that
         conflicts with what binds it (`_binding`)."""
-        for fish in self.fleet.peers_with_plans(exclude=self.fish.id):
-            other = self._binding(self.fleet.latest_plan(fish))
+        for plan in self.fleet.latest_plans(exclude=self.fish.id):
+            other = self._binding(plan)
             c = None if other is None else first_conflict(self.plan, other, self._check_margin())
             if c is not None:
                 self.request_conflict_replan(f"{why}: {c}", c)

@@ -200,13 +200,18 @@ class FleetState:
     def plans_to_respect(self, fish: int, now_mono: float | None = None,
                          commit_until: float | None = None) -> list[dict]:
         """What fish must plan around (`respected`) of every other fish's latest plan."""
-        with self._lock:
-            plans = [p.plan for p in self.peers.values() if p.fish != fish and p.plan is not None]
-        return [r for r in (self.respected(fish, p, now_mono, commit_until) for p in plans) if r is not None]
+        return [r for r in (self.respected(fish, p, now_mono, commit_until) for p in self.latest_plans(fish))
+                if r is not None]
 
-    def peers_with_plans(self, exclude: int) -> list[int]:
+    def latest_plans(self, exclude: int) -> list[dict]:
+        """The latest plan of every fish but ``exclude``."""
         with self._lock:
-            return [p.fish for p in self.peers.values() if p.fish != exclude and p.plan is not None]
+            return [p.plan for p in self.peers.values() if p.fish != exclude and p.plan is not None]
+
+    def respects_all(self, fish: int, plan: dict) -> bool:
+        """Whether fish must keep clear of all of another fish's plan: that fish outranks it or is not moving."""
+        other = plan["fish"]
+        return plan["status"] != MOVING or outranks(self.priority(other), other, self.priority(fish), fish)
 
     def respected(self, fish: int, plan: dict, now_mono: float | None = None,
                   commit_until: float | None = None) -> dict | None:
@@ -221,7 +226,7 @@ class FleetState:
             peer = self._peer(other)
             if peer.lost_since is not None and now_mono - peer.lost_since > self.release_after_s:
                 return None  # released: its last plan no longer holds its cells
-        if plan["status"] != MOVING or outranks(peer.priority, other, self.priority(fish), fish):
+        if self.respects_all(fish, plan):
             return plan
         return None if commit_until is None else committed(plan, commit_until)
 
