@@ -1,6 +1,6 @@
-"""The Zenoh side of shoal: key space, payload schemas, session setup, and the per-process bus.
+"""The Zenoh side of shoal: key space, payload schemas, the plan value, session setup, and the bus.
 
-Key space (SPEC section 6)::
+Key space::
 
     shoal/<fleet>/fish/<id>/plan        latest plan (JSON, also served by a queryable)
     shoal/<fleet>/fish/<id>/pose        position, ~2 Hz
@@ -11,6 +11,8 @@ Key space (SPEC section 6)::
 Every payload is UTF-8 JSON, encoding application/json, with a ``schema``
 field. The builders and validators below are the one definition of each
 schema: writers, readers and tests all use them. Readers ignore unknown fields.
+Inside the companion a plan is a `Plan` value; `Plan.payload` and
+`Plan.from_payload` are its only conversions to and from the wire.
 
 Zenoh callbacks run on Zenoh's threads and must not block or call the API
 (zenoh-python docs), so the bus only parses and enqueues there; the daemon
@@ -26,10 +28,13 @@ import logging
 import math
 import queue
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import zenoh
+
+from companion.grid import Cell, GridSpec, path_length
 
 log = logging.getLogger(__name__)
 
@@ -141,6 +146,127 @@ def validate_plan(d: dict) -> dict:
             isinstance(v, int) and not isinstance(v, bool) for v in known.values())):
         raise PayloadError(f"{s}: planned_round must map fish ids to plan seqs, got {known!r:.60}")
     return d
+
+
+MOVING = "planned"  # the one plan status whose fish is under way; the others hold their cells for good
+
+
+class Waypoint(NamedTuple):
+    """A mission waypoint as a plan publishes it: position, depth (m, positive down) and its cell."""
+
+    lat: float
+    lon: float
+    depth: float
+    row: int
+    col: int
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One fish's published plan: the swept cells it enters and when (fleet clock), and its waypoints.
+
+    The fish occupies ``cells[k]`` from ``times[k]`` to ``times[k + 1]``; the
+    last cell from its time on, or until ``until`` for the committed part of a
+    plan (`companion.fleet.committed`; never on the wire). ``planned_round``
+    names the plans (fish id as a string -> seq) the route was made round;
+    None where that is not known (a mission adopted after a restart).
+    """
+
+    fleet: str
+    fish: int
+    seq: int
+    stamp: float
+    status: str
+    start: Cell
+    goal: Cell
+    cells: tuple[Cell, ...]
+    times: tuple[float, ...]
+    waypoints: tuple[Waypoint, ...] = ()
+    length_m: float = 0.0
+    planner: dict = field(default_factory=dict)
+    replans: int = 0
+    planned_round: dict[str, int] | None = None
+    until: float | None = None
+
+    @property
+    def moving(self) -> bool:
+        return self.status == MOVING
+
+    def payload(self) -> dict:
+        """The ``shoal.plan/1`` dict of this plan."""
+        d = {"schema": SCHEMA_PLAN, "fleet": self.fleet, "fish": self.fish, "seq": self.seq,
+             "stamp": self.stamp, "status": self.status, "start": list(self.start), "goal": list(self.goal),
+             "cells": [list(c) for c in self.cells], "times": list(self.times),
+             "waypoints": [w._asdict() for w in self.waypoints], "length_m": self.length_m,
+             "planner": dict(self.planner), "replans": self.replans}
+        if self.planned_round is not None:
+            d["planned_round"] = dict(self.planned_round)
+        return d
+
+    @classmethod
+    def from_payload(cls, d: dict) -> Plan:
+        """The plan of a validated ``shoal.plan/1`` dict (`validate_plan`); unknown fields are dropped."""
+        return cls(
+            fleet=d["fleet"], fish=d["fish"], seq=d["seq"], stamp=float(d["stamp"]), status=d["status"],
+            start=tuple(d["start"]), goal=tuple(d["goal"]), cells=tuple(tuple(c) for c in d["cells"]),
+            times=tuple(float(t) for t in d["times"]),
+            waypoints=tuple(Waypoint(w["lat"], w["lon"], w["depth"], w["row"], w["col"]) for w in d["waypoints"]),
+            length_m=float(d["length_m"]), planner=dict(d["planner"]), replans=int(d.get("replans", 0)),
+            planned_round=None if d.get("planned_round") is None else dict(d["planned_round"]))
+
+
+def waypoint(spec: GridSpec, cell: Cell) -> Waypoint:
+    """The published waypoint at a cell's centre, at the grid's depth."""
+    lat, lon = spec.cell_latlon(cell)
+    return Waypoint(lat, lon, spec.depth_m, cell[0], cell[1])
+
+
+def route_plan(fleet: str, fish: int, seq: int, stamp: float, result, goal: Cell, spec: GridSpec,
+               cells: list[Cell], times: list[float], replans: int,
+               planned_round: dict[str, int] | None) -> Plan:
+    """A moving plan from a `companion.planner.PlanResult` and the track the fish sweeps along it."""
+    r = result
+    return Plan(
+        fleet=fleet, fish=fish, seq=seq, stamp=stamp, status=MOVING, start=tuple(r.cells[0]), goal=goal,
+        cells=tuple(cells), times=tuple(times), waypoints=tuple(waypoint(spec, c) for c in r.waypoints),
+        length_m=path_length(r.waypoints) * spec.cell_m,
+        planner={"algorithm": r.params.get("algorithm", "aco"), "ants": r.params.get("ants"),
+                 "iterations": r.params.get("iterations"), "best_iteration": r.best_iteration,
+                 "rho_final": r.rho_final, "elapsed_s": r.elapsed_s},
+        replans=replans, planned_round=planned_round)
+
+
+def still_plan(fleet: str, fish: int, seq: int, stamp: float, status: str, cell: Cell, held: set[Cell],
+               goal: Cell, spec: GridSpec, replans: int) -> Plan:
+    """A plan of a fish that is not moving (``no_path``, ``reached``): ``cell`` last, ``held`` before it,
+    all from ``stamp`` on, for good."""
+    cells = sorted(held - {cell}) + [cell]
+    return Plan(fleet=fleet, fish=fish, seq=seq, stamp=stamp, status=status, start=cell, goal=goal,
+                cells=tuple(cells), times=(stamp,) * len(cells), waypoints=(waypoint(spec, cell),),
+                replans=replans)
+
+
+def pose_payload(fleet: str, fish: int, stamp: float, position, heading_deg: float | None, cell: Cell,
+                 state: str, lost: bool, armed: bool, mode: int | None) -> dict:
+    """A ``shoal.pose/1`` dict from the vehicle's GLOBAL_POSITION_INT (``position``) and the agent's state."""
+    return {"schema": SCHEMA_POSE, "fleet": fleet, "fish": fish, "stamp": stamp,
+            "lat": position.lat, "lon": position.lon, "depth": position.depth_m, "heading": heading_deg,
+            "row": cell[0], "col": cell[1], "state": state, "link": "lost" if lost else "ok",
+            "armed": armed, "mode": mode}
+
+
+def obstacles_payload(fleet: str, fish: int, stamp: float, blocked, cleared) -> dict:
+    """A ``shoal.obstacles/1`` dict: cells newly found blocked and cells found free again."""
+    return {"schema": SCHEMA_OBSTACLES, "fleet": fleet, "fish": fish, "stamp": stamp,
+            "cells": sorted(map(list, blocked)), "cleared": sorted(map(list, cleared))}
+
+
+def status_payload(fleet: str, fish: int, stamp: float, state: str, detail: str, replans: int,
+                   sonar_rejected: int, sonar_skipped: int, link: dict) -> dict:
+    """A ``shoal.status/1`` dict: the agent's state, why, and its counters."""
+    return {"schema": SCHEMA_STATUS, "fleet": fleet, "fish": fish, "stamp": stamp, "state": state,
+            "detail": detail, "replans": replans, "sonar_rejected": sonar_rejected,
+            "sonar_skipped": sonar_skipped, "link": link}
 
 
 def validate_obstacles(d: dict) -> dict:

@@ -1,4 +1,4 @@
-"""What the other fish have planned: reservations, conflicts, and who yields.
+"""What the other fish have planned, and the fleet rules: reservations, conflicts, who yields to whom.
 
 A plan's ``cells``/``times`` (fleet clock) say that the fish occupies
 ``cells[k]`` from ``times[k]`` to ``times[k+1]``; the last cell (its goal, or
@@ -7,41 +7,60 @@ each becomes a reservation ``(cell, times[k] - m, times[k+1] + m)``. A
 plan's committed part (`committed`) ends at its ``until`` instead. A plan
 that is not moving (no_path, holding, reached) holds every one of its cells
 for good: the cells round the point where its fish stopped, which can be
-anywhere in its cell (to a reader that holds only the last cell for good, as
-SPEC section 6 reads, the others are held for an instant: nothing is lost).
+anywhere in its cell (a reader that holds only the last cell for good sees
+the others held for an instant: nothing is lost).
 
-Conflicts (SPEC section 6): two fish in the same cell at overlapping
-(widened) times, or two fish swapping adjacent cells in the same interval.
+Conflicts: two fish in the same cell at overlapping (widened) times, or two
+fish swapping adjacent cells in the same interval.
 
-Start in priority order: a fish plans its first route once every fish that
-outranks it has published one (prioritised planning, as in Silver's
-cooperative A*), so the fleet's first plans need no replans among themselves.
+The rules, each with the hazard it prevents:
 
-Fleet rule: a fish plans around the plans of every fish with a higher
-priority (lower number first, ties by lower id) and around every fish that
-is not moving (holding, no path, reached, or a lost fish's last plan until it
-is released), and round the committed part of every other fish's plan: the
-cells it enters in the next seconds, which it cannot get out of sooner
-than it can replan and turn, whatever its priority (a fish that replans for
-a rock must not route through the cell a lower-priority fish is crossing). A
-fish whose current plan conflicts with a plan it respects that arrives later
-replans. Priorities form a strict order, so the fish with
-the highest priority never yields and every replan is caused by a plan higher
-up: the fleet settles after at most one round per priority level.
+* **Start in priority order**: a fish plans its first route once every fish
+  that outranks it has published one (prioritised planning, as in Silver's
+  cooperative A*), so the fleet's first plans need no replans among
+  themselves (`FleetState.waiting_for`).
+* **Priority**: a fish plans round all of the plans of every fish with a
+  higher priority (lower number first, ties by lower id) and of every fish
+  that is not moving (holding, no path, reached, or a lost fish's last plan
+  until it is released). Priorities form a strict order, so the first fish
+  never yields and every replan is caused by a plan higher up: the fleet
+  settles after at most one round per priority level (`FleetState.respected`).
+* **Commitment**: every fish plans round the next `COMMIT_CELLS` cells of
+  travel of every other fish, whatever its priority: a fish cannot get out
+  of the way sooner than it can replan, upload and turn, so a fish that
+  replans for a rock must not route through the cell a lower-priority fish is
+  crossing (`committed`, `commit_until`).
+* **Who gives way in a race** (`binding`): a lower-priority fish's committed
+  cells bind a fish only when that fish planned round the fish's current plan
+  and still runs into it (it cannot get out of the way); two fish that
+  replanned at the same moment must not both give way again.
+* **Tolerance**: plans are made with the full safety margin but a published
+  plan is replanned only when another comes closer than `CONFLICT_TOLERANCE`
+  of it (`check_margin`), so a fish re-timed by a second does not start a
+  fleet-wide cascade of replans.
 """
 
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 
+from companion.bus import Plan
 from companion.grid import Cell
 from companion.planner import Reservations
 
-MOVING = "planned"
+# Every fish plans round the next this many cells of travel of every other fish, whatever their
+# priorities: a fish cannot get out of the way sooner than it can replan, upload and turn.
+COMMIT_CELLS = 2.0
+# A published plan is replanned only when another comes closer than this share of the safety
+# margin: a fish that sets off 0.2 s late, or a neighbour re-timed by a second, must not start a
+# fleet-wide cascade of replans (which then hits the rate limit and defers the replans that matter).
+CONFLICT_TOLERANCE = 0.6
 
 
 @dataclass(frozen=True)
@@ -55,36 +74,47 @@ class Conflict:
         return f"{self.kind} conflict with fish {self.other} at {list(self.cell)} t={self.t:.1f}"
 
 
-def occupancy(plan: dict, margin_s: float) -> list[tuple[Cell, float, float]]:
+def occupancy(plan: Plan, margin_s: float) -> list[tuple[Cell, float, float]]:
     """The widened occupancy intervals of a plan (see module docstring)."""
-    cells, times = plan["cells"], plan["times"]
-    still = plan.get("status", MOVING) != MOVING
+    cells, times = plan.cells, plan.times
+    still = not plan.moving
+    until = math.inf if plan.until is None else plan.until
     out = []
     for k, cell in enumerate(cells):
-        t_in = times[k]
-        t_out = math.inf if still else times[k + 1] if k + 1 < len(cells) else plan.get("until", math.inf)
-        out.append(((int(cell[0]), int(cell[1])), t_in - margin_s, t_out + margin_s))
+        t_out = math.inf if still else times[k + 1] if k + 1 < len(cells) else until
+        out.append(((int(cell[0]), int(cell[1])), times[k] - margin_s, t_out + margin_s))
     return out
 
 
-def committed(plan: dict, until: float) -> dict:
+def committed(plan: Plan, until: float) -> Plan:
     """The part of a moving plan its fish is bound to by ``until`` (fleet clock): the cells it enters
-    by then, the last one held until the plan leaves it (key ``until``), not for good.
+    by then, the last one held until the plan leaves it (``until``), not for good.
 
-    >>> p = {"fish": 2, "cells": [[0, 0], [0, 1], [0, 2]], "times": [10.0, 11.0, 12.0]}
-    >>> committed(p, 11.5)["cells"], committed(p, 11.5)["until"]
-    ([[0, 0], [0, 1]], 12.0)
+    >>> p = Plan("f", 2, 1, 10.0, "planned", (0, 0), (0, 2), ((0, 0), (0, 1), (0, 2)), (10.0, 11.0, 12.0))
+    >>> committed(p, 11.5).cells, committed(p, 11.5).until
+    (((0, 0), (0, 1)), 12.0)
     >>> committed(p, 20.0) is p
     True
     """
-    times = plan["times"]
+    times = plan.times
     n = max(bisect.bisect_right(times, until), 1)
     if n >= len(times):
         return plan
-    return {**plan, "cells": plan["cells"][:n], "times": times[:n], "until": times[n]}
+    return dataclasses.replace(plan, cells=plan.cells[:n], times=times[:n], until=times[n])
 
 
-def reservations_for(plans, t0: float, sec_per_cell: float, margin_s: float, wait_s: float = 1.0) -> Reservations:
+def commit_until(now: float, sec_per_cell: float) -> float:
+    """Until when (fleet clock) another fish's plan binds a fish travelling ``sec_per_cell``."""
+    return now + COMMIT_CELLS * sec_per_cell
+
+
+def check_margin(safety_margin_s: float) -> float:
+    """The margin a published plan must keep to the plans it respects before it is replanned."""
+    return safety_margin_s * CONFLICT_TOLERANCE
+
+
+def reservations_for(plans: Iterable[Plan], t0: float, sec_per_cell: float, margin_s: float,
+                     wait_s: float = 1.0) -> Reservations:
     """The `Reservations` a fish plans around, from the plans it must respect."""
     intervals = []
     for plan in plans:
@@ -92,7 +122,7 @@ def reservations_for(plans, t0: float, sec_per_cell: float, margin_s: float, wai
     return Reservations(tuple(intervals), t0=t0, sec_per_cell=sec_per_cell, wait_s=wait_s)
 
 
-def first_conflict(mine: dict, other: dict, margin_s: float) -> Conflict | None:
+def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
     """The earliest conflict between two timed plans, or None."""
     occ = {}
     for cell, lo, hi in occupancy(other, margin_s):
@@ -101,28 +131,27 @@ def first_conflict(mine: dict, other: dict, margin_s: float) -> Conflict | None:
     for cell, lo, hi in occupancy(mine, 0.0):
         for olo, ohi in occ.get(cell, ()):
             if lo <= ohi and olo <= hi:
-                found.append(Conflict("vertex", cell, max(lo, olo), other["fish"]))
+                found.append(Conflict("vertex", cell, max(lo, olo), other.fish))
                 break
     found.extend(_swaps(mine, other))
     return min(found, key=lambda c: c.t) if found else None
 
 
-def _swaps(a: dict, b: dict) -> list[Conflict]:
+def _swaps(a: Plan, b: Plan) -> list[Conflict]:
     """a moves c1 -> c2 while b moves c2 -> c1 over overlapping step intervals."""
-    if a.get("status", MOVING) != MOVING or b.get("status", MOVING) != MOVING:
+    if not (a.moving and b.moving):
         return []  # a fish that is not moving swaps with nobody
     steps_b = {}
-    for k in range(len(b["cells"]) - 1):
-        steps_b.setdefault((tuple(b["cells"][k]), tuple(b["cells"][k + 1])), []).append(
-            (b["times"][k], b["times"][k + 1]))
+    for k in range(len(b.cells) - 1):
+        steps_b.setdefault((tuple(b.cells[k]), tuple(b.cells[k + 1])), []).append((b.times[k], b.times[k + 1]))
     out = []
-    for k in range(len(a["cells"]) - 1):
-        c1, c2 = tuple(a["cells"][k]), tuple(a["cells"][k + 1])
+    for k in range(len(a.cells) - 1):
+        c1, c2 = tuple(a.cells[k]), tuple(a.cells[k + 1])
         if c1 == c2:
             continue
         for lo, hi in steps_b.get((c2, c1), ()):
-            if a["times"][k] <= hi and lo <= a["times"][k + 1]:
-                out.append(Conflict("swap", c1, max(a["times"][k], lo), b["fish"]))
+            if a.times[k] <= hi and lo <= a.times[k + 1]:
+                out.append(Conflict("swap", c1, max(a.times[k], lo), b.fish))
     return out
 
 
@@ -137,7 +166,7 @@ class Peer:
 
     fish: int
     priority: int
-    plan: dict | None = None
+    plan: Plan | None = None
     pose: dict | None = None
     alive: bool = True
     lost_since: float | None = None
@@ -161,12 +190,12 @@ class FleetState:
             self.peers[fish] = Peer(fish, self.priority(fish))
         return self.peers[fish]
 
-    def update_plan(self, plan: dict) -> bool:
+    def update_plan(self, plan: Plan) -> bool:
         """Keep a plan if it is newer than the one held; False (and counted) for a stale seq."""
         with self._lock:
-            peer = self._peer(plan["fish"])
-            if peer.plan is not None and plan["seq"] <= peer.plan["seq"]:
-                if plan["seq"] < peer.plan["seq"]:
+            peer = self._peer(plan.fish)
+            if peer.plan is not None and plan.seq <= peer.plan.seq:
+                if plan.seq < peer.plan.seq:
                     self.stale += 1
                 return False
             peer.plan = plan
@@ -182,7 +211,7 @@ class FleetState:
                      and (not live_only or (f in self.peers and self.peers[f].alive))]
         return sorted(ahead, key=lambda f: (self.priority(f), f))
 
-    def latest_plan(self, fish: int) -> dict | None:
+    def latest_plan(self, fish: int) -> Plan | None:
         with self._lock:
             peer = self.peers.get(fish)
             return None if peer is None else peer.plan
@@ -198,32 +227,31 @@ class FleetState:
             peer.lost_since = None if alive else (now if now is not None else time.monotonic())
 
     def plans_to_respect(self, fish: int, now_mono: float | None = None,
-                         commit_until: float | None = None) -> list[dict]:
+                         commit_until: float | None = None) -> list[Plan]:
         """What fish must plan around (`respected`) of every other fish's latest plan."""
         return [r for r in (self.respected(fish, p, now_mono, commit_until) for p in self.latest_plans(fish))
                 if r is not None]
 
-    def latest_plans(self, exclude: int) -> list[dict]:
+    def latest_plans(self, exclude: int) -> list[Plan]:
         """The latest plan of every fish but ``exclude``."""
         with self._lock:
             return [p.plan for p in self.peers.values() if p.fish != exclude and p.plan is not None]
 
-    def respects_all(self, fish: int, plan: dict) -> bool:
+    def respects_all(self, fish: int, plan: Plan) -> bool:
         """Whether fish must keep clear of all of another fish's plan: that fish outranks it or is not moving."""
-        other = plan["fish"]
-        return plan["status"] != MOVING or outranks(self.priority(other), other, self.priority(fish), fish)
+        other = plan.fish
+        return not plan.moving or outranks(self.priority(other), other, self.priority(fish), fish)
 
-    def respected(self, fish: int, plan: dict, now_mono: float | None = None,
-                  commit_until: float | None = None) -> dict | None:
+    def respected(self, fish: int, plan: Plan, now_mono: float | None = None,
+                  commit_until: float | None = None) -> Plan | None:
         """What of another fish's plan fish must plan around: all of it when that fish outranks it or
         is not moving; else its part committed by ``commit_until`` (fleet clock; None: nothing).
         Nothing of a lost fish's plan once it is released."""
         now_mono = time.monotonic() if now_mono is None else now_mono
-        other = plan["fish"]
-        if other == fish or not plan["cells"]:
+        if plan.fish == fish or not plan.cells:
             return None
         with self._lock:
-            peer = self._peer(other)
+            peer = self._peer(plan.fish)
             if peer.lost_since is not None and now_mono - peer.lost_since > self.release_after_s:
                 return None  # released: its last plan no longer holds its cells
         if self.respects_all(fish, plan):
@@ -235,3 +263,42 @@ class FleetState:
         with self._lock:
             return [(p.pose["row"], p.pose["col"]) for p in self.peers.values()
                     if p.fish != exclude and p.pose is not None]
+
+    # ---- the rules between one fish's plan and the others' -----------------
+
+    def binding(self, fish: int, own: Plan | None, other: Plan, until: float,
+                now_mono: float | None = None) -> Plan | None:
+        """What of another fish's plan fish's published plan ``own`` must keep clear of.
+
+        `respected` with the commitment ``until``, except the committed cells of
+        a lower-priority fish that planned without ``own`` (its
+        ``planned_round`` has another seq of this fish): that fish replans round
+        ``own`` when it hears it, and two fish that replanned at once must not
+        both give way again. One that planned round it and still runs into it
+        cannot get out of the way in time.
+        """
+        bound = self.respected(fish, other, now_mono, commit_until=until)
+        if bound is None or self.respects_all(fish, other):
+            return bound
+        known = other.planned_round
+        if known is not None and (own is None or known.get(str(fish)) != own.seq):
+            return None
+        return bound
+
+    def may_open_the_way(self, fish: int, other: Plan) -> bool:
+        """Whether a new plan of a fish that ``fish`` plans round (it outranks it) moves on or arrives:
+        a holding fish's way may be open now (another holder's no_path opens nothing, so two
+        holders do not wake each other in turn)."""
+        return other.status in ("planned", "reached") and outranks(
+            self.priority(other.fish), other.fish, self.priority(fish), fish)
+
+    def first_binding_conflict(self, fish: int, own: Plan, until: float, margin_s: float,
+                               now_mono: float | None = None) -> Conflict | None:
+        """The first conflict of ``own`` with what binds it (`binding`) among the latest plans, in the
+        order they are held; None when it keeps clear of them all."""
+        for plan in self.latest_plans(exclude=fish):
+            other = self.binding(fish, own, plan, until, now_mono)
+            c = None if other is None else first_conflict(own, other, margin_s)
+            if c is not None:
+                return c
+        return None

@@ -4,14 +4,24 @@ This is the one place where shoal converts between the three ways of naming a
 position:
 
 * a grid cell ``(row, col)``, 0-based, row 0 at the north edge, col 0 at the
-  west edge (SPEC section 3);
+  west edge;
 * local metres ``(north, east)`` from the north-west corner of the grid, so a
   cell centre is ``north = -(row + 0.5) * cell_m``, ``east = (col + 0.5) * cell_m``;
 * WGS-84 latitude/longitude from an equirectangular local tangent plane around
   that corner (accurate to centimetres inside a few kilometres).
 
 It also holds the paper's grid numbering (cells numbered left to right, top to
-bottom) and the map file loaders (MovingAI ``.map`` and ``.npy``).
+bottom), the map file loaders (MovingAI ``.map`` and ``.npy``) and the raster
+geometry every other module uses: the exact supercover of a segment between
+cell centres (`segment_cells`, the planner's line of sight), the ray traversal
+from any point (`ray_cells`, sonar beams) and the band round a segment built
+on it (`band_cells`, published tracks and clear-line checks).
+
+Two traversals because they answer two questions: between cell centres the
+integer supercover is exact and, where a segment passes a grid corner, counts
+both side cells (a path must not squeeze between two rocks that meet at a
+corner); a beam from an arbitrary point stops at the first cell it enters, and
+through a corner it enters the diagonal cell.
 """
 
 from __future__ import annotations
@@ -42,6 +52,7 @@ class MapFormatError(ValueError):
 
 
 Cell = tuple[int, int]
+Point = tuple[float, float]  # fractional (row, col): cell (r, c) spans [r, r + 1) x [c, c + 1)
 
 
 # --------------------------------------------------------------------------
@@ -363,3 +374,121 @@ def _ray_axis(x: float, d: float) -> tuple[int, float, float]:
     if d > 0:
         return 1, (math.floor(x) + 1 - x) / d, 1 / d
     return -1, (x - math.floor(x)) / -d, 1 / -d
+
+
+# --------------------------------------------------------------------------
+# Raster geometry: supercover, bands, points near cells
+# --------------------------------------------------------------------------
+
+
+def segment_cells(a: Cell, b: Cell) -> list[Cell]:
+    """The supercover of the segment between the centres of cells a and b, in order from a.
+
+    Exact integer arithmetic (Amanatides-Woo with a common denominator), so
+    corner passes are detected exactly.
+
+    >>> segment_cells((0, 0), (2, 1))
+    [(0, 0), (1, 0), (1, 1), (2, 1)]
+    >>> segment_cells((0, 0), (1, 1))
+    [(0, 0), (1, 0), (0, 1), (1, 1)]
+    """
+    r, c = a
+    dr, dc = b[0] - a[0], b[1] - a[1]
+    sr, sc = (dr > 0) - (dr < 0), (dc > 0) - (dc < 0)
+    nr, nc = abs(dr), abs(dc)
+    out = [(r, c)]
+    i = j = 0  # row / column boundaries crossed so far
+    while i < nr or j < nc:
+        # next row boundary at t = (2i+1) / (2 nr), next column boundary at (2j+1) / (2 nc)
+        lhs = (2 * i + 1) * nc  # compares t_row * 2 nr nc
+        rhs = (2 * j + 1) * nr
+        if j >= nc or (i < nr and lhs < rhs):
+            r += sr
+            i += 1
+        elif i >= nr or rhs < lhs:
+            c += sc
+            j += 1
+        else:  # exactly through a corner: both side cells are touched
+            out.append((r + sr, c))
+            out.append((r, c + sc))
+            r += sr
+            c += sc
+            i += 1
+            j += 1
+        out.append((r, c))
+    return out
+
+
+def centre(cell: Cell) -> Point:
+    """The centre of a cell as a fractional (row, col).
+
+    >>> centre((2, 3))
+    (2.5, 3.5)
+    """
+    return (cell[0] + 0.5, cell[1] + 0.5)
+
+
+def cell_of(p: Point) -> Cell:
+    """The cell that holds a fractional (row, col) point.
+
+    >>> cell_of((2.9, -0.1))
+    (2, -1)
+    """
+    return (math.floor(p[0]), math.floor(p[1]))
+
+
+def band_cells(a: Point, b: Point, halfwidth: float) -> set[Cell]:
+    """Cells touched by a band of ``halfwidth`` (< 0.5) cells either side of the segment from a to b.
+
+    The segment and its two edges traced with `ray_cells`; with a half-width
+    under half a cell no cell can lie between the three lines unseen.
+
+    >>> sorted(band_cells((0.5, 0.5), (0.5, 2.5), 0.25))
+    [(0, 0), (0, 1), (0, 2)]
+    >>> sorted(band_cells((0.5, 0.9), (2.5, 0.9), 0.25))
+    [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)]
+    """
+    length = math.dist(a, b)
+    if length < 1e-9:
+        return {cell_of(a)}
+    bearing = math.atan2(b[1] - a[1], -(b[0] - a[0]))
+    pr, pc = (b[1] - a[1]) / length * halfwidth, (b[0] - a[0]) / length * halfwidth  # perpendicular offset
+    out = set()
+    for side in (-1.0, 0.0, 1.0):
+        out.update(c for c, _ in ray_cells(a[0] + side * pr, a[1] - side * pc, bearing, length))
+    return out
+
+
+def cells_near(p: Point, radius: float) -> set[Cell]:
+    """Cells closer than ``radius`` (< 1) to point p: its own, and up to three round a corner it is near.
+
+    >>> sorted(cells_near((0.5, 0.5), 0.35)), sorted(cells_near((0.9, 0.2), 0.35))
+    ([(0, 0)], [(0, -1), (0, 0), (1, -1), (1, 0)])
+    """
+    r, c = cell_of(p)
+    out = set()
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            # distance from p to the square of cell (r + dr, c + dc), per axis
+            gr = max(r + dr - p[0], 0.0, p[0] - (r + dr + 1))
+            gc = max(c + dc - p[1], 0.0, p[1] - (c + dc + 1))
+            if math.hypot(gr, gc) < radius:
+                out.add((r + dr, c + dc))
+    return out
+
+
+def clear_line(grid: np.ndarray, p: Point, cell: Cell, halfwidth: float = 0.25) -> bool:
+    """Whether a band of ``halfwidth`` cells round the segment from point p to a cell centre is free.
+
+    The cell that holds p does not count: a fish is there, whatever the map
+    says (as the planner frees its start cell), and the way out is all that
+    matters.
+
+    >>> g = np.zeros((3, 3), bool); g[1, 1] = True
+    >>> clear_line(g, (0.5, 0.5), (0, 2)), clear_line(g, (0.5, 0.5), (2, 2)), clear_line(g, (1.5, 1.5), (1, 2))
+    (True, False, True)
+    """
+    rows, cols = grid.shape
+    here = cell_of(p)
+    return all(0 <= r < rows and 0 <= c < cols and not grid[r, c]
+               for r, c in band_cells(p, centre(cell), halfwidth) if (r, c) != here)

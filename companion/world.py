@@ -13,12 +13,18 @@ message old, a beam that really stopped at the diagonal neighbour, or slipped
 past a corner, may seem to cross its edge. Charted cells are blocked whatever
 the sonar says: the chart is the static truth the operator gave.
 
-Sonar encoding (OBSTACLE_DISTANCE in MAV_FRAME_BODY_FRD, SPEC section 5;
-the emulator's `sitl.sonar` documents the same convention): sector i looks
+Sonar encoding (OBSTACLE_DISTANCE in MAV_FRAME_BODY_FRD; the emulator's
+`sitl.sonar` documents the same convention): sector i looks
 along ``heading + angle_offset + i * increment`` degrees (clockwise from
 north), ``distances`` in cm, ``max_distance + 1`` = nothing within range
 (the whole beam is seen free), ``UINT16_MAX`` = sector unused, readings below
 ``min_distance`` carry no range and are skipped.
+
+The policy for moving obstacles sits next to their model: where they are
+predicted (`WorldView.predicted_reservations`, with a berth and their speed
+known to 50 %; `WorldView.tight_prediction` without the berth, for when that
+seals the way), whether one is coming for the fish (`WorldView.in_the_way`)
+and where one crosses the plan ahead (`WorldView.crossing`).
 """
 
 from __future__ import annotations
@@ -52,6 +58,14 @@ MOTION_EVIDENCE = 2  # cells cleared or moved into, in a group, before it counts
 TRACK_ONSETS = 3  # onsets in a straight run before the way a moving obstacle goes is trusted
 PREDICT_HORIZON_S = 15.0  # how far ahead a moving obstacle's track is reserved
 UNSURE_HORIZON_S = 4.0  # ... while the way it goes is not known (fewer than TRACK_ONSETS onsets)
+# Moving obstacles are planned round with a berth of a cell and their speed known to 50 %; where
+# that seals the way, with only the cells they are predicted in and their speed known to this share.
+TIGHT_SPEED_ERROR = 0.25
+TIGHT_PAD_CELLS = 0.25
+# A fish whose cell a moving obstacle is predicted in this soon (fleet s) does not stop for it
+# (it would wait to be hit): it replans at once, out of the obstacle's way.
+GET_AWAY_S = 6.0
+SONAR_MAX_YAW_RATE_DPS = 45.0  # pings taken while turning faster are not mapped
 
 
 class BadScan(ValueError):
@@ -104,6 +118,42 @@ class Scan:
             else:
                 ranges.append(d / 100.0)
         return cls(tuple(bearings), tuple(ranges), hi_cm / 100.0)
+
+
+class SkippedScan(Exception):
+    """A ping that is valid but not to be mapped: taken while the vehicle turned too fast."""
+
+
+def deskew(reading, spec: GridSpec, clock_rate: float) -> tuple[Scan, float, float]:
+    """The scan of an ``ObstacleReading`` and where it was taken (north, east m), brought to the ping's time.
+
+    The position came with the last GLOBAL_POSITION_INT before the ping: it is
+    moved on by the velocity over the time between them (vehicle seconds,
+    ``clock_rate`` of them per local second), and the bearings turned by the
+    yaw rate since the last ATTITUDE.
+
+    Raises
+    ------
+    BadScan
+        When the reading has no pose yet or its fields make no scan.
+    SkippedScan
+        When it was taken while turning faster than `SONAR_MAX_YAW_RATE_DPS`:
+        the beams' bearings are too uncertain.
+    """
+    pos = reading.position
+    if pos is None or reading.heading_deg is None:
+        raise BadScan("no pose yet")
+    scan = Scan.from_reading(reading)
+    n, e = spec.latlon_to_ne(pos.lat, pos.lon)
+    dt = max(0.0, reading.time_s - pos.time_s) * clock_rate  # vehicle seconds since the fix
+    n, e = n + pos.vn_mps * dt, e + pos.ve_mps * dt
+    if abs(reading.yaw_rate_dps) > SONAR_MAX_YAW_RATE_DPS:
+        raise SkippedScan(f"yaw rate {reading.yaw_rate_dps:.0f} deg/s")
+    if reading.heading_time_s is not None:  # bring the heading to the ping's time too
+        dt_h = max(0.0, reading.time_s - reading.heading_time_s) * clock_rate
+        scan = Scan(tuple(b + reading.yaw_rate_dps * dt_h for b in scan.bearings_deg), scan.ranges_m,
+                    scan.max_range_m)
+    return scan, n, e
 
 
 @dataclass
@@ -272,6 +322,34 @@ class WorldView:
                     break
                 hold(cell, lo, hi)
         return [(cell, lo, hi) for cell, (lo, hi) in out.items()]
+
+    def tight_prediction(self, now: float, unsure: bool = True,
+                         obstacles: list[MovingObstacle] | None = None) -> list[tuple[Cell, float, float]]:
+        """The cells moving obstacles are predicted in, without a berth (`predicted_reservations`)."""
+        return self.predicted_reservations(now, berth=0, speed_error=TIGHT_SPEED_ERROR, pad_cells=TIGHT_PAD_CELLS,
+                                           unsure=unsure, obstacles=obstacles)
+
+    def in_the_way(self, now: float, cells: set[Cell]) -> bool:
+        """Whether a moving obstacle is predicted in any of ``cells`` (the fish's place) within `GET_AWAY_S`."""
+        return any(c in cells and lo <= now + GET_AWAY_S for c, lo, _ in self.tight_prediction(now))
+
+    def crossing(self, now: float, cells, times) -> Cell | None:
+        """The first cell of a timed track ahead (after the first, where the fish is) where a moving
+        obstacle whose way is known is predicted while the fish is there.
+
+        Only obstacles whose way is known: a way fitted to two onsets may be
+        diagonal noise, and replanning round it sends fish on detours into it.
+        """
+        held: dict[Cell, list[tuple[float, float]]] = {}
+        for c, lo, hi in self.tight_prediction(now, unsure=False):
+            held.setdefault(c, []).append((lo, hi))
+        if not held:
+            return None
+        for k in range(1, len(cells)):
+            t_in, t_out = times[k], times[k + 1] if k + 1 < len(times) else math.inf
+            if any(lo <= t_out and hi >= t_in for lo, hi in held.get(tuple(cells[k]), ())):
+                return tuple(cells[k])
+        return None
 
     def sonar_blocked(self) -> set[Cell]:
         """Cells blocked by evidence that the chart does not have."""

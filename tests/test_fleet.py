@@ -3,11 +3,16 @@
 import json
 import math
 
+import dataclasses
+
+from companion.bus import Plan
 from companion.fleet import FleetState, committed, first_conflict, occupancy, outranks
+from companion.track import stops, timed_track
 
 
 def plan(fish, cells, times, status="planned", seq=1):
-    return {"fish": fish, "seq": seq, "status": status, "cells": [list(c) for c in cells], "times": list(times)}
+    cells = tuple(tuple(c) for c in cells)
+    return Plan("f", fish, seq, times[0], status, cells[0], cells[-1], cells, tuple(times))
 
 
 def test_occupancy_widens_every_cell_and_holds_the_last_one_forever():
@@ -72,7 +77,7 @@ def test_stale_seq_is_rejected_and_counted_duplicate_is_not_counted():
     assert not fs.update_plan(plan(1, [(0, 1)], [0.0], seq=5))  # the same plan heard twice
     assert fs.stale == 1
     assert fs.update_plan(plan(1, [(0, 2)], [0.0], seq=6))
-    assert fs.peers[1].plan["cells"] == [[0, 2]]
+    assert fs.peers[1].plan.cells == ((0, 2),)
 
 
 def test_plans_to_respect_higher_priority_and_every_still_fish():
@@ -93,7 +98,7 @@ def test_a_lower_priority_fish_is_respected_for_its_committed_cells_only():
     fs.update_plan(p2)
     assert fs.plans_to_respect(1, now_mono=0.0) == []  # no commitment asked: the old rule
     (bound,) = fs.plans_to_respect(1, now_mono=0.0, commit_until=11.5)
-    assert bound["cells"] == [[0, 0], [0, 1]]
+    assert bound.cells == ((0, 0), (0, 1))
     # cell [0, 1] is held until fish 2 leaves it at 12 s (widened by the margin), not for good
     assert occupancy(bound, 0.5) == [((0, 0), 9.5, 11.5), ((0, 1), 10.5, 12.5)]
     assert fs.plans_to_respect(3, now_mono=0.0, commit_until=11.5) == [p2]  # fish 2 outranks 3: all of it
@@ -101,15 +106,15 @@ def test_a_lower_priority_fish_is_respected_for_its_committed_cells_only():
 
 def test_committed_part_of_a_plan_starting_later_is_its_first_cell():
     p = plan(2, [(0, 0), (0, 1)], [10.0, 11.0])
-    assert committed(p, 5.0)["cells"] == [[0, 0]]
-    assert committed(p, 5.0)["until"] == 11.0
+    assert committed(p, 5.0).cells == ((0, 0),)
+    assert committed(p, 5.0).until == 11.0
 
 
 def test_priority_defaults_to_id():
     fs = FleetState({}, release_after_s=30.0)
     fs.update_plan(plan(1, [(0, 0), (0, 1)], [0.0, 1.0]))
     fs.update_plan(plan(2, [(1, 0), (1, 1)], [0.0, 1.0]))
-    assert [p["fish"] for p in fs.plans_to_respect(2, now_mono=0.0)] == [1]
+    assert [p.fish for p in fs.plans_to_respect(2, now_mono=0.0)] == [1]
     assert fs.plans_to_respect(1, now_mono=0.0) == []
 
 
@@ -219,18 +224,16 @@ def test_after_the_wait_a_fish_waits_only_for_the_fish_that_are_up():
 
 
 def test_a_track_is_published_from_where_the_fish_sets_off():
-    from companion.daemon import _stops, _timed_track
-
     first = last = {(0, 0): 10.0, (0, 4): 15.0}
     # from the start cell's centre due east along row 0: five cells, one every 1.25 s
-    assert _timed_track(_stops([(0, 0), (0, 4)], first, last)) == (
+    assert timed_track(stops([(0, 0), (0, 4)], first, last)) == (
         [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4)], [10.0, 11.25, 12.5, 13.75, 15.0])
     # the fish is near the bottom of its cell (row 0.9): the line it swims to (0.5, 4.5) is within
     # 0.35 cells of row 1 up to column 3, so those cells of row 1 are published too
-    cells, _ = _timed_track(_stops([(0, 0), (0, 4)], first, last, origin=(0.9, 0.5)))
+    cells, _ = timed_track(stops([(0, 0), (0, 4)], first, last, origin=(0.9, 0.5)))
     assert set(cells) == {(0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 0), (1, 1), (1, 2), (1, 3)}
     # back through the start cell's centre first: row 0 only
-    cells, _ = _timed_track(_stops([(0, 0), (0, 4)], first, last, origin=(0.9, 0.5), via_start=True))
+    cells, _ = timed_track(stops([(0, 0), (0, 4)], first, last, origin=(0.9, 0.5), via_start=True))
     assert cells == [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4)]
 
 
@@ -245,4 +248,4 @@ def test_a_fish_that_is_not_moving_holds_all_its_cells_for_good():
     from companion.fleet import _swaps
 
     assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), p) == []
-    assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), {**p, "status": "planned"}) != []
+    assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), dataclasses.replace(p, status="planned")) != []

@@ -33,8 +33,8 @@ Time (space-time mode): the ant carries a clock, ``t += step_length * spc``
 reservations over ``[t_leave, t_enter + sqrt(2) * spc]`` (forever, for the
 goal, where the fish stays); a diagonal step also needs its two side cells free
 while it is under way, ``[t_leave, t_enter]``: the fish passes their shared
-corner, and the fleet publishes those cells as swept (`companion.daemon`). When no step is allowed and a neighbour is held
-only by a reservation, the ant waits ``wait_s`` in its cell (if the cell stays
+corner, and the fleet publishes those cells as swept (`companion.track`). When
+no step is allowed and a neighbour is held only by a reservation, the ant waits ``wait_s`` in its cell (if the cell stays
 free), so a fish can let another pass. A wait costs its time in L_k.
 """
 

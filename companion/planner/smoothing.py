@@ -1,11 +1,10 @@
 """Line-of-sight shortcutting of a grid path into waypoints.
 
 A shortcut from cell a to cell b is taken only when the straight segment
-between their centres touches free cells only. "Touches" is the supercover
-of the segment: every cell whose interior the segment crosses, and where the
-segment passes exactly through a grid corner, all the cells around that corner
-(so a shortcut never squeezes between two blocked cells that meet at a corner,
-the same rule as the planner's no-corner-cutting).
+between their centres touches free cells only: its supercover
+(`companion.grid.segment_cells`), where a pass exactly through a grid corner
+touches all the cells round that corner, so a shortcut never squeezes between
+two blocked cells that meet at a corner (the planner's no-corner-cutting rule).
 
 Shortcutting never lengthens the path: each straight segment is at most as
 long as the stretch of grid path it replaces (triangle inequality).
@@ -15,45 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.grid import Cell
-
-
-def segment_cells(a: Cell, b: Cell) -> list[Cell]:
-    """The supercover of the segment between the centres of cells a and b, in order from a.
-
-    Exact integer arithmetic (Amanatides-Woo with a common denominator), so
-    corner passes are detected exactly.
-
-    >>> segment_cells((0, 0), (2, 1))
-    [(0, 0), (1, 0), (1, 1), (2, 1)]
-    >>> segment_cells((0, 0), (1, 1))
-    [(0, 0), (1, 0), (0, 1), (1, 1)]
-    """
-    r, c = a
-    dr, dc = b[0] - a[0], b[1] - a[1]
-    sr, sc = (dr > 0) - (dr < 0), (dc > 0) - (dc < 0)
-    nr, nc = abs(dr), abs(dc)
-    out = [(r, c)]
-    i = j = 0  # row / column boundaries crossed so far
-    while i < nr or j < nc:
-        # next row boundary at t = (2i+1) / (2 nr), next column boundary at (2j+1) / (2 nc)
-        lhs = (2 * i + 1) * nc  # compares t_row * 2 nr nc
-        rhs = (2 * j + 1) * nr
-        if j >= nc or (i < nr and lhs < rhs):
-            r += sr
-            i += 1
-        elif i >= nr or rhs < lhs:
-            c += sc
-            j += 1
-        else:  # exactly through a corner: both side cells are touched
-            out.append((r + sr, c))
-            out.append((r, c + sc))
-            r += sr
-            c += sc
-            i += 1
-            j += 1
-        out.append((r, c))
-    return out
+from companion.grid import Cell, segment_cells
 
 
 def line_of_sight(grid: np.ndarray, a: Cell, b: Cell) -> bool:

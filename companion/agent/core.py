@@ -1,0 +1,222 @@
+"""One fish's decision core: events and the time in (`companion.agent.events`), actions out.
+
+States (`FishState`)::
+
+    CONNECTING --heartbeat--> WAITING_POSITION --position--> resume the vehicle's mission, or wait for
+        the first plans of the fish that outrank it (at most START_WAIT_S), then plan --> RUNNING
+    RUNNING --obstacle, conflict, off path, late--> replan --> RUNNING
+    RUNNING --at the goal--> REACHED
+    RUNNING, HOLDING --no path--> HOLDING --map changes, the way opens--> replan
+    any --vehicle silent--> LOST --link back--> the state before (a replan if it was moving or holding)
+
+The core holds no socket, thread or clock: each event carries the vehicle as
+the link saw it and both clocks (`VehicleView`). Its parts: `Hazards` (the
+map, moving obstacles and other fish's plans), `Voyage` (planning, the
+mission, what is published), `FishMemory` (what they share). The rules live
+with their models: fleet rules in `companion.fleet`, moving obstacles in
+`companion.world`, the swept track in `companion.track`, replan timing in
+`companion.agent.replan`, planning fallbacks in `companion.agent.planning`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from companion import bus
+from companion.agent import events as ev
+from companion.agent.hazards import Hazards
+from companion.agent.memory import FishMemory, FishState
+from companion.agent.voyage import Voyage
+from companion.config import FishConfig, FleetConfig
+from companion.fleet import FleetState
+from companion.mavlink import MODE_AUTO
+from companion.track import distance_to_track, nearest_index
+from companion.world import WorldView
+
+POSE_PERIOD_S = 0.5
+PLAN_REPEAT_S = 2.0
+STATUS_PERIOD_S = 5.0
+REACHED_RADIUS_CELLS = 0.5
+# The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
+# at most this long (monotonic seconds): a fish that is offline does not keep the fleet in port.
+START_WAIT_S = 15.0
+RESUME_DOWNLOAD_S = 10.0
+# A fish more than this share of the safety margin late or early (measured on its waypoint
+# schedule) republishes its plan re-timed: with every fish within it of its published plan, plans
+# that keep CONFLICT_TOLERANCE of the margin apart keep the fish 0.6 - 2/6 = 0.27 margins apart
+# (0.8 s, 0.64 m at 0.8 m/s, for the default 3 s).
+RETIME_SHARE = 1 / 6
+RETIME_MIN_S = 0.1
+
+
+class FishCore:
+    """Everything the companion decides for one fish (see the module docstring)."""
+
+    def __init__(self, cfg: FleetConfig, fish: FishConfig, chart: np.ndarray | None, fleet: FleetState,
+                 seq: int):
+        """``seq``: the first plan seq (`FishMemory`)."""
+        self.cfg, self.fleet = cfg, fleet
+        self.mem = FishMemory(cfg, fish, seq)
+        self.world = WorldView(cfg.grid, chart)
+        self.hazards = Hazards(cfg, self.mem, self.world, fleet)
+        self.voyage = Voyage(cfg, self.mem, self.world, fleet)
+        self._before_lost = FishState.CONNECTING
+        self.start_by: float | None = None  # monotonic: waiting to plan the first route until then at most
+        h, v = self.hazards, self.voyage
+        self._handlers = {
+            ev.HeartbeatHeard: self._on_heartbeat, ev.PositionValid: self._on_position_valid,
+            ev.MissionDownloaded: self._on_mission_downloaded, ev.LinkCheck: self._on_link_check,
+            ev.SonarReadings: h.on_sonar, ev.ObstaclesHeard: h.on_obstacles_heard, ev.PlanHeard: h.on_plan_heard,
+            ev.ClockTick: self._on_clock, ev.PeriodicTick: self._on_periodic,
+            ev.Planned: v.on_planned, ev.Uploaded: v.on_uploaded, ev.MissionStarted: v.on_started,
+            ev.Stopped: v.on_stopped,
+        }
+
+    @property
+    def state(self) -> FishState:
+        return self.mem.state
+
+    @property
+    def plan(self) -> bus.Plan | None:
+        return self.mem.plan
+
+    def handle(self, event) -> list:
+        """Decide on one event; the actions to carry out, in order."""
+        return self._handlers[type(event)](event)
+
+    @property
+    def lost(self) -> bool:
+        return self.mem.state == FishState.LOST
+
+    def _on_heartbeat(self, e: ev.HeartbeatHeard) -> list:
+        self.mem.log.info("connected: heartbeat from sysid %d", self.mem.fish.id)
+        return self.mem.set_state(e.view, FishState.WAITING_POSITION, "waiting for a valid position and home")
+
+    def _on_position_valid(self, e: ev.PositionValid) -> list:
+        """Resume the vehicle's mission when it is swimming one (`resume`), else wait to plan."""
+        self.mem.log.info("position valid at cell %s", list(self.mem.cell(e.view)))
+        self.start_by = None
+        own = self.fleet.latest_plan(self.mem.fish.id)
+        self.mem.seq = max(self.mem.seq, own.seq if own else 0)
+        st = e.view.state
+        if st.armed and st.custom_mode == MODE_AUTO:
+            return [ev.DownloadMission(RESUME_DOWNLOAD_S)]
+        return self._wait_to_start(e.view)
+
+    def _wait_to_start(self, view: ev.VehicleView) -> list:
+        self.start_by = view.mono_s + START_WAIT_S
+        waiting = self.fleet.waiting_for(self.mem.fish.id)
+        if waiting:
+            self.mem.log.info("first plan after those of fish %s", ", ".join(map(str, waiting)))
+        return []
+
+    def _on_mission_downloaded(self, e: ev.MissionDownloaded) -> list:
+        if e.error is not None:
+            self.mem.log.warning("cannot download the vehicle's mission (%s): planning afresh", e.error)
+            return self._wait_to_start(e.view)
+        return self.voyage.resume(e.view, list(e.items)) or self._wait_to_start(e.view)
+
+    def _check_start(self, view: ev.VehicleView) -> None:
+        """Plan the first route once every fish that outranks this one has a plan.
+
+        After `START_WAIT_S` only the fish that are up (heard from, on the bus)
+        are waited for, `START_WAIT_S` longer: one fish offline must not make all
+        the others time out together and plan at once.
+        """
+        now = view.mono_s
+        waiting = self.fleet.waiting_for(self.mem.fish.id)
+        if waiting and now < self.start_by:
+            return
+        if waiting and now < self.start_by + START_WAIT_S and self.fleet.waiting_for(self.mem.fish.id, live_only=True):
+            return
+        if waiting:
+            self.mem.log.warning("no plan from fish %s after %.0f s: planning without them",
+                             ", ".join(map(str, waiting)), START_WAIT_S)
+        self.start_by = None
+        self.mem.replan.request("start", now=0.0, urgent_at=-math.inf)
+
+    def _on_link_check(self, e: ev.LinkCheck) -> list:
+        """Lost -> back and back; a fish that was moving replans when it is back."""
+        if e.view.lost and self.mem.state != FishState.LOST:
+            self._before_lost = self.mem.state
+            return self.mem.set_state(e.view, FishState.LOST, "link lost: vehicle silent")
+        if not e.view.lost and self.mem.state == FishState.LOST:
+            if self._before_lost in (FishState.RUNNING, FishState.HOLDING):
+                self.mem.replan.request("link back", now=e.view.mono_s, urgent_at=-math.inf)
+            return self.mem.set_state(e.view, self._before_lost, "link back")
+        return []
+
+    def _on_clock(self, e: ev.ClockTick) -> list:
+        view = e.view
+        if self.start_by is not None:
+            self._check_start(view)
+        actions = []
+        if self.mem.state == FishState.RUNNING:
+            actions += self._check_progress(view)
+            if self.mem.state == FishState.RUNNING:
+                self.hazards.check_moving(view)
+        due = self.mem.replan.take(view.mono_s, view.fleet_s) if view.fleet_s >= self.mem.observe_until else None
+        if due is not None:
+            actions += self.voyage.start_replan(view, *due)
+        return actions
+
+    def _on_periodic(self, e: ev.PeriodicTick) -> list:
+        view, now = e.view, e.view.mono_s
+        actions = []
+        if self.mem.plan is not None and now - self.mem.last["plan"] >= PLAN_REPEAT_S:
+            # the same plan again (same seq): peers that joined, or whose link came up, since it was
+            # first published have it without a query; readers drop the duplicate
+            self.mem.last["plan"] = now
+            actions.append(ev.PublishPlan(self.mem.plan, repeat=True))
+        if now - self.mem.last["status"] >= STATUS_PERIOD_S:
+            actions.append(self.mem.status(view))
+        to_bus = now - self.mem.last["pose"] >= POSE_PERIOD_S
+        st = view.state
+        if st.position is not None and view.fleet_s is not None:
+            actions.append(ev.PublishPose(bus.pose_payload(
+                self.cfg.fleet, self.mem.fish.id, view.fleet_s, st.position, st.heading_deg, self.mem.cell(view),
+                self.mem.state.value, view.lost, st.armed, st.custom_mode), to_bus=to_bus))
+        if to_bus:
+            self.mem.last["pose"] = now
+        return actions
+
+    def _check_progress(self, view: ev.VehicleView) -> list:
+        """Arrival; then the schedule and the distance off the track."""
+        st = view.state
+        n, e = self.mem.spec.latlon_to_ne(st.position.lat, st.position.lon)
+        gn, ge = self.mem.spec.cell_center_ne(self.mem.goal)
+        last = self.mem.route.last_seq
+        # MISSION_ITEM_REACHED of the last item may have gone by before this link existed (a restart):
+        # the current item being the last one counts too
+        done = (st.last_reached is not None and st.last_reached >= last) or (
+            st.mission_current is not None and st.mission_current >= last)
+        if math.hypot(n - gn, e - ge) <= REACHED_RADIUS_CELLS * self.mem.spec.cell_m and done:
+            return self.voyage.reached(view)
+        actions = self._check_schedule(view)
+        off = distance_to_track(self.mem.spec.ne_to_rc(n, e), self.mem.remaining_track(view) or self.mem.route.track)
+        if off * self.mem.spec.cell_m > self.cfg.companion.off_path_margin_m:
+            self.mem.replan.request(f"off path by {off * self.mem.spec.cell_m:.1f} m at {list(self.mem.cell(view))}",
+                                view.mono_s, urgent_at=-math.inf)
+        return actions
+
+    def _check_schedule(self, view: ev.VehicleView) -> list:
+        """Republish the plan shifted in time when the fish runs late or early by `RETIME_SHARE` of the margin.
+
+        The vehicle slows in turns and meets currents, so its real schedule
+        drifts from the planned one; the fleet reserves against what is published.
+        """
+        now = view.fleet_s
+        plan = self.mem.plan
+        k = nearest_index(self.mem.cell(view), plan.cells)
+        lag = self.mem.route.schedule.lag(self.mem.position(view), now)
+        if abs(lag) <= max(RETIME_SHARE * self.mem.margin_s, RETIME_MIN_S) or k + 1 >= len(plan.cells):
+            return []
+        self.mem.route.schedule.shifted(lag)
+        self.mem.route.plan = dataclasses.replace(plan, seq=self.mem.next_seq(), stamp=now, cells=plan.cells[k:],
+                                              times=tuple(t + lag for t in plan.times[k:]))
+        actions = [self.mem.publish(view, self.mem.route.plan)]
+        self.voyage.replan_if_conflicting(view, f"running {lag:+.1f} s off schedule")
+        return actions

@@ -1,0 +1,223 @@
+"""What goes into a fish's decision core (events) and what comes out (actions).
+
+Every event carries a `VehicleView`: what the link knew of the vehicle, and
+both clocks, at the moment the event was made. The core reads no clock and
+touches no socket: the executor (`companion.agent.executor`) reads the link,
+makes the events, and turns the actions into MAVLink and Zenoh calls; an
+action with an outcome (planning, an upload, a mode change) comes back as the
+event named in its docstring.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from companion.bus import Plan
+from companion.grid import Cell
+from companion.mavlink.mission import MissionItem
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """The vehicle as the link knew it at one instant.
+
+    ``mono_s`` is the companion's monotonic clock (debounce, rate limits,
+    periods: operator-facing wall time); ``fleet_s`` the fleet clock, the
+    vehicle's UNIX time (`FleetClock`), which plans are timed on and which runs
+    at the emulator's speedup. ``state`` is the link's `VehicleState`; None
+    fields in it mean not heard yet.
+    """
+
+    mono_s: float
+    fleet_s: float | None
+    state: object
+    lost: bool = False
+    clock_rate: float = 1.0
+
+
+# ---- events ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HeartbeatHeard:
+    """The link is up: the vehicle's first heartbeat arrived."""
+
+    view: VehicleView
+
+
+@dataclass(frozen=True)
+class PositionValid:
+    """A valid position, home and the fleet clock are known: the fish may resume or plan."""
+
+    view: VehicleView
+
+
+@dataclass(frozen=True)
+class LinkCheck:
+    """Start of a tick: whether the vehicle is silent (``view.lost``)."""
+
+    view: VehicleView
+
+
+@dataclass(frozen=True)
+class SonarReadings:
+    """The OBSTACLE_DISTANCE readings (`ObstacleReading`) that arrived since the last tick."""
+
+    view: VehicleView
+    readings: tuple
+
+
+@dataclass(frozen=True)
+class PlanHeard:
+    """Another fish's plan, newer than the one held (already in the fleet state)."""
+
+    view: VehicleView
+    plan: Plan
+
+
+@dataclass(frozen=True)
+class ObstaclesHeard:
+    """Another fish's ``shoal.obstacles/1`` report."""
+
+    view: VehicleView
+    report: dict
+
+
+@dataclass(frozen=True)
+class ClockTick:
+    """The tick's checks: start, progress, moving obstacles, the replan that is due."""
+
+    view: VehicleView
+
+
+@dataclass(frozen=True)
+class PeriodicTick:
+    """End of a tick: plan repeat, status and pose."""
+
+    view: VehicleView
+
+
+@dataclass(frozen=True)
+class Planned:
+    """Outcome of `PlanRoute`: the result (None: cannot plan) and whether moving obstacles were kept clear."""
+
+    view: VehicleView
+    start: Cell
+    result: object
+    round_moving: bool
+
+
+@dataclass(frozen=True)
+class Uploaded:
+    """Outcome of `Upload` (an `UploadResult`: ok, error, elapsed_s, retries)."""
+
+    view: VehicleView
+    outcome: object
+
+
+@dataclass(frozen=True)
+class MissionStarted:
+    """Outcome of `StartMission`; ``auto_set``: AUTO was accepted (the fish is no longer stopped)."""
+
+    view: VehicleView
+    error: str | None
+    auto_set: bool
+
+
+@dataclass(frozen=True)
+class Stopped:
+    """Outcome of `Stop`: None, or why POSHOLD was not accepted."""
+
+    view: VehicleView
+    action: Stop
+    error: str | None
+
+
+@dataclass(frozen=True)
+class MissionDownloaded:
+    """Outcome of `DownloadMission`: the vehicle's mission, or why it could not be read."""
+
+    view: VehicleView
+    items: tuple[MissionItem, ...]
+    error: str | None
+
+
+# ---- actions --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Put the vehicle in POSHOLD (-> `Stopped`). ``observe_s``: watch this long (fleet s) before the
+    replan; None for a fish that holds (no path), which replans when the map changes."""
+
+    why: str
+    observe_s: float | None
+
+
+@dataclass(frozen=True)
+class PlanRoute:
+    """Plan from ``start`` round ``respected`` (-> `Planned`); `companion.agent.planning.plan_route`."""
+
+    start: Cell
+    goal: Cell
+    t0: float
+    respected: tuple[Plan, ...]
+
+
+@dataclass(frozen=True)
+class Upload:
+    """Upload a mission (-> `Uploaded`)."""
+
+    items: tuple[MissionItem, ...]
+
+
+@dataclass(frozen=True)
+class StartMission:
+    """Arm if asked, set the current item to 1, AUTO (retried until ``auto_by``, monotonic) if asked,
+    and start the mission (-> `MissionStarted`)."""
+
+    arm: bool
+    set_auto: bool
+    auto_by: float
+
+
+@dataclass(frozen=True)
+class DownloadMission:
+    """Download the vehicle's mission (-> `MissionDownloaded`)."""
+
+    timeout_s: float
+
+
+@dataclass(frozen=True)
+class PublishPlan:
+    """Publish a plan: into the local fleet state (unless a repeat) and onto the bus."""
+
+    plan: Plan
+    repeat: bool = False
+
+
+@dataclass(frozen=True)
+class PublishPose:
+    """A ``shoal.pose/1`` payload: into the local fleet state, onto the bus when ``to_bus``."""
+
+    pose: dict
+    to_bus: bool
+
+
+@dataclass(frozen=True)
+class PublishObstacles:
+    """Cells this fish's sonar found blocked or free again, for the fleet."""
+
+    blocked: frozenset[Cell]
+    cleared: frozenset[Cell]
+
+
+@dataclass(frozen=True)
+class PublishStatus:
+    """The agent's state and counters (the executor adds the stamp and the link's counters)."""
+
+    state: str
+    detail: str
+    replans: int
+    sonar_rejected: int
+    sonar_skipped: int

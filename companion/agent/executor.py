@@ -1,0 +1,204 @@
+"""The I/O edge of one fish: its `VehicleLink`, the bus and the fleet state, driving its `FishCore`.
+
+One thread per fish. Each tick it reads the link into a `VehicleView`, hands
+the core one event per phase (link, sonar, what the fleet said, the clock,
+the periodic publishing) and carries out the actions it returns; an action
+with an outcome is fed back as an event at once, so a replan, its upload and
+the mission start happen in one go, as the core decided them.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+
+import numpy as np
+
+from companion import bus as busmod
+from companion.agent import events as ev
+from companion.agent.core import FishCore
+from companion.agent.memory import FishLog
+from companion.agent.planning import plan_route
+from companion.config import FishConfig, FleetConfig
+from companion.fleet import FleetState
+from companion.mavlink import MODE_AUTO, MODE_POSHOLD
+from companion.mavlink.link import LinkError, VehicleLink
+from companion.mavlink.mission import MissionDownloadError
+
+log = logging.getLogger("shoal.companion")
+
+TICK_S = 0.05
+AGENT_RESTART_S = 2.0
+SONAR_BATCH = 500  # readings taken into one tick at most
+
+
+class FishAgent:
+    """Everything the companion does for one fish: the link, and its core's decisions carried out."""
+
+    def __init__(self, cfg: FleetConfig, fish: FishConfig, chart: np.ndarray | None,
+                 fleet: FleetState, bus: busmod.Bus | None):
+        self.cfg, self.fish, self.fleet, self.bus = cfg, fish, fleet, bus
+        self.log = FishLog(log, {"fish": fish.id})
+        self.core = FishCore(cfg, fish, chart, fleet, seq=int(time.time() * 1000))
+        self.link: VehicleLink | None = None
+        self.events: queue.Queue = queue.Queue()  # (kind, payload) from the dispatcher
+        self._do = {
+            ev.Stop: self._stop, ev.PlanRoute: self._plan, ev.Upload: self._upload,
+            ev.StartMission: self._start_mission, ev.DownloadMission: self._download,
+            ev.PublishPlan: self._publish_plan, ev.PublishPose: self._publish_pose,
+            ev.PublishObstacles: self._publish_obstacles, ev.PublishStatus: self._publish_status,
+        }
+
+    # ---- the loop ----------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Serve the fish until ``stop``; a failure is logged and the agent starts over on a new link."""
+        while not stop.is_set():
+            try:
+                if self._connect(stop):
+                    self._loop(stop)
+            except Exception:  # the agent of one fish must not take the others down
+                self.log.exception("agent failed; restarting it in %.0f s", AGENT_RESTART_S)
+                stop.wait(AGENT_RESTART_S)
+            finally:
+                if self.link is not None:
+                    self.link.close()
+                    self.link = None
+
+    def _connect(self, stop: threading.Event) -> bool:
+        """Open the link and wait for heartbeat, a valid position, home and the fleet clock."""
+        self.log.info("connecting to %s", self.fish.connection)
+        while self.link is None and not stop.is_set():
+            try:
+                self.link = VehicleLink(self.fish.connection, self.fish.id, signing_key=self.fish.signing_key)
+            except LinkError as exc:
+                self.log.warning("%s; retrying", exc)
+                stop.wait(2.0)
+        if not self._wait(stop, self.link.wait_heartbeat):
+            return False
+        self.carry_out(self.core.handle(ev.HeartbeatHeard(self.view())))
+        if not self._wait(stop, self.link.wait_position):
+            return False
+        while self.link.fleet_time() is None or self.link.state.position is None:
+            if stop.wait(0.1):  # a valid LOCAL_POSITION_NED may come before GLOBAL_POSITION_INT
+                return False
+        return True
+
+    def _wait(self, stop: threading.Event, wait) -> bool:
+        while not stop.is_set():
+            try:
+                wait(1.0)
+                return True
+            except LinkError:
+                continue
+        return False
+
+    def _loop(self, stop: threading.Event) -> None:
+        self.carry_out(self.core.handle(ev.PositionValid(self.view())))
+        while not stop.is_set():
+            self.step()
+            stop.wait(TICK_S)
+
+    def view(self) -> ev.VehicleView:
+        """The vehicle as the link knows it now."""
+        link = self.link
+        return ev.VehicleView(time.monotonic(), link.fleet_time(), link.state, link.lost, link.clock.rate)
+
+    def step(self) -> None:
+        """One tick: link health, sonar, fleet events, the clock's checks, then publishing."""
+        core = self.core
+        self.carry_out(core.handle(ev.LinkCheck(self.view())))
+        if core.lost:
+            return  # nothing else to do: what arrives meanwhile waits in the queues
+        readings = _drain(self.link.obstacles, SONAR_BATCH)
+        self.carry_out(core.handle(ev.SonarReadings(self.view(), tuple(readings))))
+        for kind, payload in _drain(self.events):
+            event = ev.PlanHeard if kind == "plan" else ev.ObstaclesHeard
+            self.carry_out(core.handle(event(self.view(), payload)))
+        self.carry_out(core.handle(ev.ClockTick(self.view())))
+        self.carry_out(core.handle(ev.PeriodicTick(self.view())))
+
+    def carry_out(self, actions: list) -> None:
+        """Each action in order; the core's answer to an outcome is carried out before the next action."""
+        for action in actions:
+            outcome = self._do[type(action)](action)
+            if outcome is not None:
+                self.carry_out(self.core.handle(outcome))
+
+    # ---- the vehicle -------------------------------------------------------
+
+    def _stop(self, a: ev.Stop) -> ev.Stopped:
+        try:
+            self.link.set_mode(MODE_POSHOLD)
+        except LinkError as exc:
+            return ev.Stopped(self.view(), a, str(exc))
+        return ev.Stopped(self.view(), a, None)
+
+    def _plan(self, a: ev.PlanRoute) -> ev.Planned:
+        core = self.core
+        routing = plan_route(core.world, a.start, a.goal, a.t0, a.respected, self.cfg.planner.kwargs(),
+                             core.mem.sec_per_cell, self.cfg.companion.safety_margin_s, log=self.log)
+        return ev.Planned(self.view(), a.start, routing.result, routing.round_moving)
+
+    def _upload(self, a: ev.Upload) -> ev.Uploaded:
+        return ev.Uploaded(self.view(), self.link.upload_mission(list(a.items)))
+
+    def _start_mission(self, a: ev.StartMission) -> ev.MissionStarted:
+        auto_set = False
+        try:
+            if a.arm:
+                self.link.arm()
+            self.link.set_current(1)
+            if a.set_auto:
+                self.link.set_mode_until_accepted(MODE_AUTO, a.auto_by)
+                auto_set = True
+            self.link.start_mission()
+        except LinkError as exc:  # CommandRejected and CommandTimeout too
+            return ev.MissionStarted(self.view(), str(exc), auto_set)
+        return ev.MissionStarted(self.view(), None, auto_set)
+
+    def _download(self, a: ev.DownloadMission) -> ev.MissionDownloaded:
+        try:
+            items = self.link.download_mission(timeout_s=a.timeout_s)
+        except (LinkError, MissionDownloadError) as exc:
+            return ev.MissionDownloaded(self.view(), (), str(exc))
+        return ev.MissionDownloaded(self.view(), tuple(items), None)
+
+    # ---- the fleet ---------------------------------------------------------
+
+    def _publish_plan(self, a: ev.PublishPlan) -> None:
+        if not a.repeat:
+            self.fleet.update_plan(a.plan)
+        if self.bus is not None:
+            self.bus.publish("plan", a.plan.payload())
+
+    def _publish_pose(self, a: ev.PublishPose) -> None:
+        """Every tick into the local fleet state (siblings filter our echoes), ~2 Hz onto the bus."""
+        self.fleet.update_pose(a.pose)
+        if self.bus is not None and a.to_bus:
+            self.bus.publish("pose", a.pose)
+
+    def _publish_obstacles(self, a: ev.PublishObstacles) -> None:
+        if self.bus is not None:
+            self.bus.publish("obstacles", busmod.obstacles_payload(
+                self.cfg.fleet, self.fish.id, self.link.fleet_time(), a.blocked, a.cleared))
+
+    def _publish_status(self, a: ev.PublishStatus) -> None:
+        if self.bus is None:
+            return
+        t = self.link.fleet_time() if self.link is not None else None
+        self.bus.publish("status", busmod.status_payload(
+            self.cfg.fleet, self.fish.id, t if t is not None else time.time(), a.state, a.detail, a.replans,
+            a.sonar_rejected, a.sonar_skipped, self.link.stats() if self.link is not None else {}))
+
+
+def _drain(q: queue.Queue, limit: int | None = None) -> list:
+    out = []
+    while limit is None or len(out) < limit:
+        try:
+            out.append(q.get_nowait())
+        except queue.Empty:
+            break
+    return out

@@ -1,0 +1,119 @@
+"""What one fish's decision core knows, shared by its parts: state, route, stops, counters, clocks of its own.
+
+`FishCore` (the state machine), `Hazards` (what the map and the fleet say
+about the way ahead) and `Voyage` (planning, the mission and what is
+published of it) all read and change one `FishMemory`; none of them reads a
+clock or a socket.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from enum import Enum
+
+from companion import bus
+from companion.agent import events as ev
+from companion.agent.replan import ReplanScheduler
+from companion.config import FishConfig, FleetConfig
+from companion.fleet import commit_until
+from companion.grid import Cell, Point
+from companion.schedule import Schedule
+from companion.track import nearest_index
+
+log = logging.getLogger("shoal.companion")
+
+
+class FishState(str, Enum):
+    """The agent's state, as ``shoal.status/1`` and ``shoal.pose/1`` publish it."""
+
+    CONNECTING = "connecting"
+    WAITING_POSITION = "waiting_position"
+    RUNNING = "running"
+    HOLDING = "holding"
+    REACHED = "reached"
+    LOST = "lost"
+
+
+class FishLog(logging.LoggerAdapter):
+    """Every line of a fish's agent starts with ``fish <id>:`` (tools read the log by it)."""
+
+    def process(self, msg, kwargs):
+        return f"fish {self.extra['fish']}: {msg}", kwargs
+
+
+@dataclasses.dataclass
+class Route:
+    """The mission the fish swims and what was published of it (a still plan has no track)."""
+
+    plan: bus.Plan
+    track: list[Cell]  # cells the mission sweeps (the band round its segments)
+    schedule: Schedule | None  # when the fish should be at each waypoint
+    last_seq: int  # the mission's last item
+
+
+class FishMemory:
+    """One fish's state of mind (see the module docstring)."""
+
+    def __init__(self, cfg: FleetConfig, fish: FishConfig, seq: int):
+        """``seq``: the first plan seq; the UNIX time in ms, so it rises across companion restarts too
+        (other fish drop a plan whose seq is not above the one they hold)."""
+        self.fish = fish
+        self.spec = cfg.grid
+        self.goal: Cell = fish.goal
+        self.log = FishLog(log, {"fish": fish.id})
+        self.sec_per_cell = self.spec.cell_m / fish.speed_mps
+        self.margin_s = cfg.companion.safety_margin_s
+        self.replan = ReplanScheduler(cfg.companion.replan_debounce_s, cfg.companion.max_replans_per_min)
+        self.state, self.detail = FishState.CONNECTING, ""
+        self.seq = seq
+        self.route: Route | None = None
+        self.replans = self.sonar_rejected = self.sonar_skipped = 0
+        self.last = {"pose": 0.0, "plan": 0.0, "status": 0.0, "moving": 0.0}  # when each was last done
+        self.stopped = False  # put in POSHOLD by the companion (its heartbeat may not say so yet)
+        self.observe_until = 0.0  # fleet time: a stopped fish replans only after watching until then
+        self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells
+        self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
+
+    @property
+    def plan(self) -> bus.Plan | None:
+        return None if self.route is None else self.route.plan
+
+    def cell(self, view: ev.VehicleView) -> Cell:
+        p = view.state.position
+        return self.spec.latlon_to_cell(p.lat, p.lon)
+
+    def position(self, view: ev.VehicleView) -> Point:
+        """The fish's fractional (row, col)."""
+        p = view.state.position
+        return self.spec.ne_to_rc(*self.spec.latlon_to_ne(p.lat, p.lon))
+
+    def remaining_track(self, view: ev.VehicleView) -> list[Cell]:
+        track = self.route.track if self.route is not None else []
+        return track[nearest_index(self.cell(view), track):] if track else []
+
+    def remaining_plan(self, fleet_s: float) -> bus.Plan:
+        cells, times = self.plan.cells, self.plan.times
+        k = next((i for i in range(len(times) - 1) if times[i + 1] >= fleet_s), len(times) - 1)
+        return dataclasses.replace(self.plan, cells=cells[k:], times=times[k:])
+
+    def set_state(self, view: ev.VehicleView, state: FishState, detail: str) -> list:
+        self.state, self.detail = state, detail
+        self.log.info("%s (%s)", state.value, detail)
+        return [self.status(view)]
+
+    def status(self, view: ev.VehicleView) -> ev.PublishStatus:
+        """On every state change, and every `STATUS_PERIOD_S` with fresh counters (the monitor shows them)."""
+        self.last["status"] = view.mono_s
+        return ev.PublishStatus(self.state.value, self.detail, self.replans, self.sonar_rejected, self.sonar_skipped)
+
+    def publish(self, view: ev.VehicleView, plan: bus.Plan) -> ev.PublishPlan:
+        self.last["plan"] = view.mono_s
+        return ev.PublishPlan(plan)
+
+    def next_seq(self) -> int:
+        self.seq += 1
+        return self.seq
+
+    def commit_until(self, fleet_s: float) -> float:
+        return commit_until(fleet_s, self.sec_per_cell)

@@ -1,0 +1,66 @@
+"""Planning a fish's route with fallbacks: the most careful plan first, one precaution dropped at a time.
+
+1. a berth of a cell round obstacles found in the last `RECENT_OBSTACLE_S`
+   (a new one may be moving) and round moving obstacles' predicted ways;
+2. without the berth round new obstacles;
+3. moving obstacles only in the cells they are predicted in
+   (`WorldView.tight_prediction`): a fish already close must still get away;
+4. without moving obstacles (the plan is then not checked against them until
+   the map changes).
+
+Each step runs the planner on the same start and goal with the fleet's
+reservations; the first that finds a path is the plan. A fish would rather
+drop a precaution than hold with no path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+from companion.fleet import reservations_for
+from companion.grid import Cell
+from companion.planner import PlanResult, plan_path
+from companion.world import WorldView
+
+log = logging.getLogger("shoal.companion")
+
+RECENT_OBSTACLE_S = 10.0  # fleet-clock seconds a newly seen obstacle keeps a one-cell berth
+
+
+@dataclasses.dataclass(frozen=True)
+class Routing:
+    """A planning outcome: the result (None: the planner refused the inputs) and whether the
+    route keeps out of moving obstacles' predicted cells."""
+
+    result: PlanResult | None
+    round_moving: bool
+
+
+def plan_route(world: WorldView, start: Cell, goal: Cell, t0: float, respected, planner_kwargs: dict,
+               sec_per_cell: float, margin_s: float, log: logging.Logger | logging.LoggerAdapter = log) -> Routing:
+    """Plan from ``start`` to ``goal`` leaving at fleet time ``t0``, round the ``respected`` plans;
+    what it sees of moving obstacles and why it cannot plan go to ``log``."""
+    fleet = reservations_for(respected, t0, sec_per_cell, margin_s, wait_s=sec_per_cell)
+    obstacles = world.moving_obstacles(t0)
+    for ob in obstacles:
+        log.info("moving obstacle near [%d, %d] at (%.2f, %.2f) cells/s: %s", *ob.rc, *ob.velocity,
+                 "reserving its way" if ob.heading_known else "its way not known yet")
+    wide = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(
+        world.predicted_reservations(t0, obstacles=obstacles)))
+    tight = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(
+        world.tight_prediction(t0, obstacles=obstacles)))
+    attempts = [(world.planning_grid(t0, RECENT_OBSTACLE_S, berth=1), wide),
+                (world.blocked.copy(), wide), (world.blocked.copy(), tight), (world.blocked.copy(), fleet)]
+    result = None
+    for k, (grid, res) in enumerate(attempts):
+        grid[start] = False  # the fish is here, whatever the evidence says
+        grid[goal] = world.blocked[goal]
+        try:
+            result = plan_path(grid, start, goal, **planner_kwargs, reservations=res if res.intervals else None)
+        except ValueError as exc:
+            log.error("cannot plan: %s", exc)
+            return Routing(None, True)
+        if result.ok:
+            break
+    return Routing(result, k < len(attempts) - 1)

@@ -1,0 +1,232 @@
+"""A fish's voyage: plan, upload, start, and publish the route it really swims; hold or arrive.
+
+The route the planner finds starts at the centre of the fish's cell, but the
+fish swims on while it is planned and uploaded: the mission goes straight on
+from where the fish is unless that line is not clear (then back through its
+start cell's centre), and the published track starts where the fish sets off,
+timed from when it does. A fish that swam on into a blocked line during the
+upload stops and plans again; one with no path holds (POSHOLD) and publishes
+the cells round where it stands, for good.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from companion import bus
+from companion.agent import events as ev
+from companion.agent.memory import FishMemory, FishState, Route
+from companion.config import FleetConfig
+from companion.fleet import FleetState, check_margin, first_conflict
+from companion.grid import Cell, Point, cells_near, centre, clear_line, path_length
+from companion.mavlink import MODE_AUTO
+from companion.mavlink.mission import MissionItem, waypoint_items
+from companion.planner import PlanResult
+from companion.schedule import Schedule
+from companion.track import TRACK_HALFWIDTH_CELLS, hold_times, stops, timed_track, waypoint_times
+from companion.world import WorldView
+
+MODE_RETRY_S = 60.0  # monotonic seconds AUTO is asked for before the start counts as failed
+
+
+@dataclasses.dataclass(frozen=True)
+class Pending:
+    """A plan on its way to the vehicle: uploaded, then started."""
+
+    result: PlanResult
+    waypoints: list[Cell]
+    via_start: bool
+    items: tuple[MissionItem, ...]
+
+
+class Voyage:
+    """One fish's planning and mission steps (see the module docstring)."""
+
+    def __init__(self, cfg: FleetConfig, mem: FishMemory, world: WorldView, fleet: FleetState):
+        self.cfg, self.mem, self.world, self.fleet = cfg, mem, world, fleet
+        self.pending: Pending | None = None
+
+    def start_replan(self, view: ev.VehicleView, reason: str, urgent: bool) -> list:
+        """Plan from the current cell; a non-urgent replan waits while the rate limit is reached."""
+        if not self.mem.replan.admit(reason, urgent, view.mono_s):
+            self.mem.log.warning("replan (%s) deferred: %d replans in the last minute", reason, len(self.mem.replan.recent))
+            return []
+        start = self.mem.cell(view)
+        if reason != "start":
+            self.mem.replans += 1
+        self.mem.log.info("replan: %s (from %s)", reason, list(start))
+        if not self.mem.spec.contains(start):
+            self.mem.log.error("fish is off the grid at %s: cannot plan", list(start))
+            return self._hold(view, start, "cannot plan")
+        respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.commit_until(view.fleet_s))
+        self.mem.planned_round = {str(p.fish): p.seq for p in respected}
+        return [ev.PlanRoute(start, self.mem.goal, view.fleet_s, tuple(respected))]
+
+    def on_planned(self, e: ev.Planned) -> list:
+        result = e.result
+        if result is None:
+            return self._hold(e.view, e.start, "cannot plan")
+        self.mem.round_moving = e.round_moving
+        if not result.ok:
+            return self._hold(e.view, e.start, "no path to goal")
+        self.mem.log.info("planned: %s cells, length %.2f cells, smoothed %.2f, %d waypoints, %.1f ms",
+                      len(result.cells), result.length, result.smoothed_length,
+                      len(result.waypoints), result.elapsed_s * 1e3)
+        if e.start == self.mem.goal:
+            return self.reached(e.view)
+        return self._upload(e.view, result)
+
+    def _upload(self, view: ev.VehicleView, result: PlanResult) -> list:
+        origin = self.mem.position(view)
+        # the fish is in the first waypoint's cell and swims straight on from where it is, unless
+        via_start = (hold_times(result.cells, result.times, result.waypoints[:1])[0] > 0  # it must wait there
+                     # the plan's first segment starts at the cell centre; from where the fish really is,
+                     # the straight line to the next waypoint would touch a blocked cell or another fish's cells
+                     or not clear_line(self.world.blocked, origin, result.waypoints[1])
+                     or self._first_leg_conflict(view, result, origin) is not None)
+        waypoints = result.waypoints if via_start else result.waypoints[1:]
+        holds = hold_times(result.cells, result.times, waypoints)
+        home = view.state.home
+        items = waypoint_items([self.mem.spec.cell_latlon(c) for c in waypoints], (home.lat, home.lon), self.mem.spec.depth_m)
+        items = [items[0]] + [_with_hold(it, h) for it, h in zip(items[1:], holds)]
+        self.pending = Pending(result, waypoints, via_start, tuple(items))
+        return [ev.Upload(tuple(items))]
+
+    def _first_leg_conflict(self, view: ev.VehicleView, result: PlanResult, origin: Point):
+        """The conflict, if any, of the line from ``origin`` to the second waypoint with the plans this
+        fish respects (the planner kept clear the line from the start cell's centre)."""
+        first, last = waypoint_times(result.cells, result.times, result.waypoints, view.fleet_s, self.mem.sec_per_cell)
+        cells, times = timed_track(stops(result.waypoints, first, last, origin))
+        mine = bus.Plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, bus.MOVING, cells[0], self.mem.goal,
+                        tuple(cells), tuple(times))
+        arrive = first[result.waypoints[1]]
+        respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.commit_until(view.fleet_s))
+        for other in respected:
+            c = first_conflict(mine, other, check_margin(self.mem.margin_s))
+            if c is not None and c.t <= arrive:
+                return c
+        return None
+
+    def on_uploaded(self, e: ev.Uploaded) -> list:
+        up, pending = e.outcome, self.pending
+        if not up.ok:
+            self.mem.log.error("upload of %d items failed: %s after %.0f ms", len(pending.items), up.error,
+                           up.elapsed_s * 1e3)
+            self.mem.replan.request("upload failed", e.view.mono_s + 1.0, urgent_at=-math.inf if self.mem.stopped else math.inf)
+            return []
+        self.mem.log.info("uploaded %d items in %.0f ms (%d retries)", len(pending.items), up.elapsed_s * 1e3, up.retries)
+        if not clear_line(self.world.blocked, self.mem.position(e.view), pending.waypoints[0]):
+            # the fish swam on during the upload and the new first segment is no longer clear from there:
+            # starting the mission would take it through a blocked cell, so it stops and plans from here
+            # (on a loaded machine at a high speedup fish set off seconds after planning)
+            self.mem.replan.request("moved during the upload", e.view.mono_s, urgent_at=-math.inf, delay_s=0.0)
+            return [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
+        st = e.view.state
+        return [ev.StartMission(arm=self.cfg.companion.arm and not st.armed,
+                                set_auto=st.custom_mode != MODE_AUTO or self.mem.stopped,
+                                auto_by=e.view.mono_s + MODE_RETRY_S)]
+
+    def on_started(self, e: ev.MissionStarted) -> list:
+        if e.auto_set:
+            self.mem.stopped = False
+        if e.error is not None:  # CommandRejected and CommandTimeout too
+            self.mem.log.error("could not start the mission: %s", e.error)
+            self.mem.replan.request("mission start failed", e.view.mono_s + 1.0,
+                                urgent_at=-math.inf if self.mem.stopped else math.inf)
+            return []
+        view, pending = e.view, self.pending
+        result = pending.result
+        now = view.fleet_s
+        first, last = waypoint_times(result.cells, result.times, result.waypoints, now, self.mem.sec_per_cell)
+        # the route was timed from when planning began; the fish sets off only now, after the
+        # upload (seconds of fleet time at a speedup), so publish when it will really be where
+        late = max(now - first[result.waypoints[0]], 0.0)
+        origin = self.mem.position(view)
+        swum = [(p, arr + late, dep + late) for p, arr, dep in stops(result.waypoints, first, last, origin,
+                                                                     pending.via_start)]
+        actions = self._adopt(view, result, swum, len(pending.items) - 1)
+        actions += self.mem.set_state(view, FishState.RUNNING, f"plan {self.mem.seq}: {len(pending.waypoints)} waypoints")
+        self.replan_if_conflicting(view, f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:.1f} s after planning")
+        return actions
+
+    def on_stopped(self, e: ev.Stopped) -> list:
+        why, observe_s = e.action.why, e.action.observe_s
+        if e.error is not None:
+            if observe_s is None:
+                self.mem.log.error("could not switch to POSHOLD: %s", e.error)
+            else:
+                self.mem.log.error("could not stop (%s): %s", why, e.error)
+            return []
+        self.mem.stopped = True
+        if observe_s is not None:
+            self.mem.observe_until = e.view.fleet_s + observe_s
+            self.mem.log.warning("stopped: %s; watching %.1f s before the replan", why, observe_s)
+        return []
+
+    def resume(self, view: ev.VehicleView, items: list[MissionItem]) -> list:
+        """After a companion restart: adopt the mission the vehicle is swimming, if it still leads to the goal.
+
+        The vehicle is armed in AUTO with a mission whose last waypoint is this
+        fish's goal and whose remaining segments are clear on the map: the agent
+        publishes that route as its plan (seq above the last one on the bus) and
+        uploads nothing. Otherwise (no actions) it plans afresh.
+        """
+        st = view.state
+        current = st.mission_current if st.mission_current is not None else 1
+        cells = [self.mem.spec.latlon_to_cell(it.lat, it.lon) for it in items[max(current, 1):]]
+        if len(items) < 2 or not cells or cells[-1] != self.mem.goal:
+            return []
+        here = self.mem.cell(view)
+        route = [here] + [c for c in cells if c != here]
+        blocked = self.world.blocked
+        if not clear_line(blocked, self.mem.position(view), route[min(1, len(route) - 1)]) or any(
+                not clear_line(blocked, centre(a), b) for a, b in zip(route[1:], route[2:])):
+            return []
+        result = PlanResult("ok", route, path_length(route), route, path_length(route), -1, [], 0.0, None,
+                            {"algorithm": "resumed"}, [])
+        self.mem.planned_round = None  # not known: fish it runs into give way as if it could not
+        first, last = waypoint_times([], [], route, view.fleet_s, self.mem.sec_per_cell)
+        swum = stops(route, first, last, origin=self.mem.position(view))
+        actions = self._adopt(view, result, swum, len(items) - 1)
+        return actions + self.mem.set_state(view, FishState.RUNNING,
+                                         f"resumed the vehicle's mission at item {current} of {len(items) - 1}, "
+                                         f"plan {self.mem.seq}, nothing uploaded")
+
+    def _adopt(self, view: ev.VehicleView, result: PlanResult, swum, last_seq: int) -> list:
+        """Make ``result``, swum along the stops ``swum``, the fish's route and publish it."""
+        track, times = timed_track(swum)
+        plan = bus.route_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), view.fleet_s, result, self.mem.goal,
+                              self.mem.spec, track, times, self.mem.replans, self.mem.planned_round)
+        self.mem.route = Route(plan, track, Schedule(swum), last_seq)
+        return [self.mem.publish(view, plan)]
+
+    def replan_if_conflicting(self, view: ev.VehicleView, why: str) -> None:
+        """After this fish published a plan re-timed, or set off from where it really is: replan if that
+        conflicts with what binds it (`FleetState.binding`)."""
+        c = self.fleet.first_binding_conflict(self.mem.fish.id, self.mem.plan, self.mem.commit_until(view.fleet_s),
+                                              check_margin(self.mem.margin_s), view.mono_s)
+        if c is not None:
+            self.mem.replan.request_for_conflict(f"{why}: {c}", c.t, view.mono_s)
+
+    def _still(self, view: ev.VehicleView, status: str, cell: Cell) -> list:
+        """Publish a plan that holds ``cell`` and every cell within `TRACK_HALFWIDTH_CELLS` of where the
+        fish is, for good (a fish stops anywhere in its cell)."""
+        held = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
+        plan = bus.still_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), view.fleet_s, status, cell, held,
+                              self.mem.goal, self.mem.spec, self.mem.replans)
+        self.mem.route = Route(plan, [], None, 0)
+        return [self.mem.publish(view, plan)]
+
+    def _hold(self, view: ev.VehicleView, cell: Cell, why: str) -> list:
+        return [ev.Stop(why, None)] + self._still(view, "no_path", cell) + self.mem.set_state(
+            view, FishState.HOLDING, f"{why}: holding at {list(cell)}, status no_path")
+
+    def reached(self, view: ev.VehicleView) -> list:
+        return self._still(view, "reached", self.mem.goal) + self.mem.set_state(
+            view, FishState.REACHED, f"reached goal {list(self.mem.goal)}")
+
+
+def _with_hold(item: MissionItem, hold_s: float) -> MissionItem:
+    """MAV_CMD_NAV_WAYPOINT param1 is the hold time at the waypoint (s)."""
+    return item if hold_s <= 0 else MissionItem(**{**vars(item), "param1": float(round(hold_s, 2))})

@@ -1,0 +1,348 @@
+"""The fish agent's decision core (companion.agent) through its event interface, with a fake clock.
+
+A 10 x 10 open grid of 1 m cells, fish 1 (first in priority) setting off from
+[0, 0] for [0, 9] along row 0 at 0.8 m/s (1.25 s a cell), fish 2 from [2, 0] for [2, 9].
+Every case drives the core with events carrying a `VehicleView` made here and
+checks the actions it returns; nothing opens a socket or reads a clock.
+"""
+
+import math
+
+import pytest
+
+from companion.agent import events as ev
+from companion.agent.core import FishCore, FishState
+from companion.agent.planning import plan_route
+from companion.agent.replan import URGENT_REPLAN_FACTOR, ReplanScheduler
+from companion.bus import Plan
+from companion.config import load_fleet
+from companion.fleet import FleetState
+from companion.mavlink import MODE_AUTO, MODE_POSHOLD
+from companion.mavlink.link import GlobalPosition, Heartbeat, Home, VehicleState
+from companion.mavlink.mission import UploadResult
+from companion.planner import plan_path
+
+T0 = 1_000_000.0  # fleet clock at the start (the vehicle's UNIX time)
+
+FLEET = """
+fleet = "t"
+[grid]
+rows = 10
+cols = 10
+cell_m = 1.0
+origin = [33.8, -118.4]
+depth_m = 2.0
+[planner]
+algorithm = "astar"
+[companion]
+replan_debounce_s = 0.1
+max_replans_per_min = 4
+[[fish]]
+id = 1
+connection = "tcp:127.0.0.1:1"
+goal = [0, 9]
+[[fish]]
+id = 2
+connection = "tcp:127.0.0.1:2"
+goal = [2, 9]
+"""
+
+
+class Fish:
+    """One core and the vehicle it decides for, on a fake clock (both clocks advance together)."""
+
+    def __init__(self, tmp_path, fish_id=1):
+        path = tmp_path / "fleet.toml"
+        path.write_text(FLEET)
+        self.cfg = load_fleet(path)
+        self.fleet = FleetState({f.id: f.priority for f in self.cfg.fish}, release_after_s=30.0)
+        self.core = FishCore(self.cfg, self.cfg.fish[fish_id - 1], None, self.fleet, seq=100)
+        self.t = 0.0  # seconds since the start, on both clocks
+        self.rc = (0.5, 0.5)
+        self.armed, self.mode, self.lost = True, MODE_AUTO, False
+        self.last_reached = None
+
+    def view(self) -> ev.VehicleView:
+        spec = self.cfg.grid
+        lat, lon = spec.ne_to_latlon(-self.rc[0] * spec.cell_m, self.rc[1] * spec.cell_m)
+        st = VehicleState(
+            sysid=1, heartbeat=Heartbeat(self.t, self.armed, 0, self.mode, 4, 12),
+            position=GlobalPosition(self.t, lat, lon, 2.0, -2.0, 90.0, 0.0, 0.8, 0.0),
+            heading_deg=90.0, home=Home(0.0, spec.origin_lat, spec.origin_lon, 0.0),
+            mission_current=None, last_reached=self.last_reached)
+        return ev.VehicleView(100.0 + self.t, T0 + self.t, st, self.lost, 1.0)
+
+    def handle(self, event_type, *args) -> list:
+        return self.core.handle(event_type(self.view(), *args))
+
+    def outcome(self, action):
+        """What the executor would feed back for an action (the planner really runs)."""
+        if isinstance(action, ev.PlanRoute):
+            r = plan_route(self.core.world, action.start, action.goal, action.t0, action.respected,
+                           self.cfg.planner.kwargs(), self.core.mem.sec_per_cell, self.core.mem.margin_s)
+            return ev.Planned(self.view(), action.start, r.result, r.round_moving)
+        if isinstance(action, ev.Upload):
+            return ev.Uploaded(self.view(), UploadResult(True, None, 0.01, 0))
+        if isinstance(action, ev.StartMission):
+            self.mode = MODE_AUTO
+            return ev.MissionStarted(self.view(), None, action.set_auto)
+        if isinstance(action, ev.Stop):
+            self.mode = MODE_POSHOLD
+            return ev.Stopped(self.view(), action, None)
+        if isinstance(action, ev.PublishPlan) and not action.repeat:
+            self.fleet.update_plan(action.plan)
+        return None
+
+    def run(self, actions: list) -> list:
+        """Carry out actions as the executor does (outcomes fed back at once); every action, in order."""
+        done = []
+        for a in actions:
+            done.append(a)
+            out = self.outcome(a)
+            if out is not None:
+                done += self.run(self.core.handle(out))
+        return done
+
+    def set_off(self) -> list:
+        """Connect, plan the first route and start it (fish 2 once fish 1 has a plan)."""
+        self.run(self.handle(ev.HeartbeatHeard))
+        self.armed, self.mode = False, 0
+        assert self.run(self.handle(ev.PositionValid)) == []  # disarmed: nothing to resume
+        return self.run(self.handle(ev.ClockTick))
+
+
+def kinds(actions):
+    return [type(a).__name__ for a in actions]
+
+
+def test_the_first_plan_is_planned_uploaded_started_and_published(tmp_path):
+    f = Fish(tmp_path)
+    done = f.set_off()
+    assert kinds(done) == ["PlanRoute", "Upload", "StartMission", "PublishPlan", "PublishStatus"]
+    start = done[2]
+    assert (start.arm, start.set_auto) == (True, True)
+    plan = done[3].plan
+    assert (plan.fish, plan.seq, plan.status, plan.goal) == (1, 101, "planned", (0, 9))
+    assert [(w.row, w.col) for w in plan.waypoints] == [(0, 0), (0, 9)]
+    # from the cell centre due east: ten cells, one every 1.25 s
+    assert plan.cells == tuple((0, c) for c in range(10))
+    assert plan.times == pytest.approx([T0 + 1.25 * c for c in range(10)])
+    assert f.core.state == FishState.RUNNING and done[4].state == "running"
+    assert f.fleet.latest_plan(1) == plan
+
+
+def test_an_obstacle_close_ahead_stops_the_fish_which_watches_before_it_replans(tmp_path):
+    f = Fish(tmp_path)
+    f.set_off()
+    f.t, f.rc = 1.0, (0.5, 1.3)
+    # 2.2 cells ahead: a replan, no stop
+    assert f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[0, 3]], "cleared": []})) == []
+    assert (f.core.mem.replan.reason, f.core.mem.replan.due) == ("obstacle at [0, 2] near the path", 101.1)  # next to the track close ahead
+    # 1.2 cells ahead: a stop first, and the replan brought forward
+    assert f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[0, 2]], "cleared": []})) == [
+        ev.Stop("obstacle at [0, 2] close ahead", 1.5)]
+    assert f.core.mem.replan.due == 101.0
+    assert f.core.mem.stopped and f.core.mem.observe_until == T0 + 2.5
+    f.t = 2.0
+    # still watching (1.5 s from the stop): no replan, only its plan re-timed, as it stands still
+    (retimed,) = f.run(f.handle(ev.ClockTick))
+    assert isinstance(retimed, ev.PublishPlan) and retimed.plan.seq == 102 and retimed.plan.stamp == T0 + 2.0
+    f.t = 2.6
+    done = f.run(f.handle(ev.ClockTick))
+    assert kinds(done) == ["PublishPlan", "PlanRoute", "Upload", "StartMission", "PublishPlan", "PublishStatus"]
+    done = done[1:]  # re-timed again first; then the replan
+    assert done[0].start == (0, 1) and done[2].set_auto  # AUTO again after the stop
+    assert done[3].plan.start == (0, 1) and not f.core.mem.stopped
+    assert not {(0, 2), (0, 3)} & {(w.row, w.col) for w in done[3].plan.waypoints}
+
+
+def test_an_obstacle_far_off_the_path_changes_nothing(tmp_path):
+    f = Fish(tmp_path)
+    f.set_off()
+    assert f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[8, 8]], "cleared": []})) == []
+    assert f.core.mem.replan.due is None
+
+
+def fish_2_after_fish_1(tmp_path) -> Fish:
+    """Fish 2 at [2, 0] for [2, 9], set off once fish 1 (at its goal [0, 9]) has a plan."""
+    f = Fish(tmp_path, fish_id=2)
+    f.rc = (2.5, 0.5)
+    assert f.set_off() == []  # fish 1 outranks it and has no plan yet: it waits
+    f.fleet.update_plan(Plan("t", 1, 1, T0, "reached", (0, 9), (0, 9), ((0, 9),), (T0,)))
+    assert kinds(f.run(f.handle(ev.ClockTick)))[:1] == ["PlanRoute"]
+    return f
+
+
+def test_a_conflict_with_a_higher_priority_plan_is_replanned_before_it_happens(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    assert f.core.plan.cells == tuple((2, c) for c in range(10))  # along row 2, 1.25 s a cell
+    # fish 1 (it outranks fish 2) crosses row 2 at column 4 over [2.5, 3.75] s, fish 2 is there over
+    # [5, 6.25] s: 1.25 s apart, closer than 0.6 of the 3 s margin
+    crossing = Plan("t", 1, 7, T0, "planned", (0, 4), (9, 4), tuple((r, 4) for r in range(10)),
+                    tuple(T0 + 1.25 * r for r in range(10)))
+    f.fleet.update_plan(crossing)
+    assert f.run(f.handle(ev.PlanHeard, crossing)) == []  # far enough ahead: no stop, a replan
+    replan = f.core.mem.replan
+    assert replan.reason == f"vertex conflict with fish 1 at [2, 4] t={T0 + 5.0:.1f}"
+    assert replan.urgent_at == pytest.approx(T0 + 5.0 - 20.0)  # urgent 20 s before it happens
+    f.t = 0.2
+    done = f.run(f.handle(ev.ClockTick))
+    assert kinds(done)[:1] == ["PlanRoute"] and done[0].respected == (crossing,)
+
+
+def test_a_fish_that_stopped_right_ahead_stops_this_one_at_once(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.t, f.rc = 0.1, (2.5, 0.6)
+    stuck = Plan("t", 1, 7, T0, "no_path", (2, 1), (9, 4), ((2, 1),), (T0,))
+    f.fleet.update_plan(stuck)
+    done = f.run(f.handle(ev.PlanHeard, stuck))
+    assert done == [ev.Stop("fish 1 no_path at [2, 1], 1.1 s ahead", 0.0)]
+    assert f.core.mem.replan.due == pytest.approx(100.1) and f.core.mem.replan.urgent_at == -math.inf
+
+
+def test_link_lost_and_back(tmp_path):
+    f = Fish(tmp_path)
+    f.set_off()
+    f.t, f.lost = 1.0, True
+    done = f.run(f.handle(ev.LinkCheck))
+    assert [(a.state, a.detail) for a in done] == [("lost", "link lost: vehicle silent")]
+    assert f.core.lost
+    f.t, f.lost = 5.0, False
+    done = f.run(f.handle(ev.LinkCheck))
+    assert [(a.state, a.detail) for a in done] == [("running", "link back")]
+    assert (f.core.mem.replan.reason, f.core.mem.replan.urgent_at) == ("link back", -math.inf)
+
+
+def test_no_path_holds_the_fish_and_publishes_where_it_stands(tmp_path):
+    f = Fish(tmp_path)
+    f.run(f.handle(ev.HeartbeatHeard))
+    f.armed = False
+    f.run(f.handle(ev.PositionValid))
+    f.rc = (0.9, 0.5)  # near the bottom of its cell
+    (route,) = f.handle(ev.ClockTick)
+    grid = f.core.world.blocked.copy()
+    grid[:, 5] = True  # a wall across the water
+    no_path = plan_path(grid, (0, 0), (0, 9), algorithm="astar")
+    done = f.run(f.core.handle(ev.Planned(f.view(), route.start, no_path, True)))
+    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus"]
+    assert done[0] == ev.Stop("no path to goal", None)
+    held = done[1].plan
+    assert (held.status, held.cells, held.times) == ("no_path", ((1, 0), (0, 0)), (T0, T0))
+    assert f.core.state == FishState.HOLDING and f.core.mem.stopped
+    assert f.core.mem.observe_until == 0.0  # a holding fish replans when the map changes, not after a watch
+
+
+def test_a_fish_at_its_goal_with_the_last_item_reached_publishes_reached(tmp_path):
+    f = Fish(tmp_path)
+    f.set_off()
+    f.t, f.rc = 11.0, (0.5, 9.4)
+    assert f.run(f.handle(ev.ClockTick)) == []  # at the goal, the last item not reached yet
+    f.last_reached = 1
+    done = f.run(f.handle(ev.ClockTick))
+    assert kinds(done) == ["PublishPlan", "PublishStatus"]
+    assert (done[0].plan.status, done[0].plan.cells[-1]) == ("reached", (0, 9))
+    assert done[1].detail == "reached goal [0, 9]"
+
+
+def test_a_failed_upload_is_replanned_a_second_later(tmp_path):
+    f = Fish(tmp_path)
+    f.run(f.handle(ev.HeartbeatHeard))
+    f.armed = False
+    f.run(f.handle(ev.PositionValid))
+    route, = f.handle(ev.ClockTick)
+    (upload,) = f.run([f.outcome(route)][:0]) or f.core.handle(f.outcome(route))
+    assert isinstance(upload, ev.Upload)
+    f.t = 0.5
+    assert f.core.handle(ev.Uploaded(f.view(), UploadResult(False, "timeout", 4.0, 5))) == []
+    replan = f.core.mem.replan
+    assert (replan.reason, replan.due, replan.urgent_at) == ("upload failed", pytest.approx(101.6), math.inf)
+    assert f.core.state == FishState.WAITING_POSITION and f.core.plan is None
+
+
+def test_an_obstacle_another_fish_reports_next_to_itself_is_merged(tmp_path):
+    # fish 2 stopped a cell from the rock it found and reported it; the cells round fish 2 are
+    # left out of this fish's own sonar (they echo fish 2), but not out of fish 2's report
+    f = Fish(tmp_path)
+    f.set_off()
+    f.fleet.update_pose({"fish": 2, "row": 6, "col": 7})
+    f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[6, 6]], "cleared": []}))
+    assert f.core.world.blocked[6, 6]
+
+
+def test_a_lower_priority_fish_binds_only_when_it_planned_round_this_fishs_current_plan():
+    fleet = FleetState({1: 1, 2: 1}, release_after_s=30.0)
+    mine = Plan("t", 1, 7, 100.0, "planned", (0, 0), (0, 0), ((0, 0),), (100.0,))
+    cells, times = tuple((5, c) for c in range(5)), (100.0, 101.0, 102.0, 103.0, 104.0)
+
+    def other(status="planned", **extra):
+        p = Plan("t", 2, 3, 100.0, status, cells[0], cells[-1], cells, times, **extra)
+        fleet.update_plan(p)
+        return p
+
+    until = 102.5  # fish 1's commitment horizon: 2 cells at 1.25 s
+    # fish 2 (lower priority) planned round plan 7 of fish 1 and still runs into it: it cannot give
+    # way in time, so fish 1 keeps clear of its cells up to the horizon
+    bound = fleet.binding(1, mine, other(planned_round={"1": 7}), until, now_mono=0.0)
+    assert bound.cells == ((5, 0), (5, 1), (5, 2)) and bound.until == 103.0
+    # it planned round an older plan of fish 1 (both replanned at once): it gives way on hearing plan 7
+    assert fleet.binding(1, mine, other(planned_round={"1": 6}), until, now_mono=0.0) is None
+    assert fleet.binding(1, mine, other(planned_round={}), until, now_mono=0.0) is None
+    # a plan that does not say what it planned round (a resumed mission) binds
+    assert fleet.binding(1, mine, other(), until, now_mono=0.0).cells == ((5, 0), (5, 1), (5, 2))
+    # a fish that stopped binds with all its plan, whatever it planned round
+    still = other(status="no_path", planned_round={})
+    assert fleet.binding(1, mine, still, until, now_mono=0.0) is still
+
+
+# ---- the replan scheduler ----------------------------------------------------
+
+
+def test_triggers_in_the_debounce_window_join_the_first():
+    s = ReplanScheduler(debounce_s=0.1, max_per_min=30)
+    s.request("vertex conflict", now=100.0, urgent_at=500.0)
+    s.request("running late", now=100.05)
+    assert (s.due, s.reason, s.urgent_at) == (100.1, "vertex conflict", 500.0)
+
+
+def test_a_more_urgent_trigger_brings_its_reason_and_urgency():
+    s = ReplanScheduler(debounce_s=0.1, max_per_min=30)
+    s.request("vertex conflict", now=100.0, urgent_at=500.0)
+    s.request("obstacle at [3, 4] near the path", now=100.02, urgent_at=-math.inf)
+    assert (s.due, s.reason, s.urgent_at) == (100.1, "obstacle at [3, 4] near the path", -math.inf)
+
+
+def test_a_zero_delay_trigger_brings_the_replan_forward():
+    s = ReplanScheduler(debounce_s=0.1, max_per_min=30)
+    s.request("obstacle", now=100.0, urgent_at=-math.inf)
+    s.request("obstacle close ahead", now=100.01, urgent_at=-math.inf, delay_s=0.0)
+    assert s.due == 100.01
+    assert s.take(100.0, fleet_now=0.0) is None
+    assert s.take(100.01, fleet_now=0.0) == ("obstacle", True)  # as urgent, not more: the first reason stays
+    assert s.due is None
+
+
+def test_the_rate_limit_defers_what_is_not_urgent_and_lets_urgent_replans_through():
+    s = ReplanScheduler(debounce_s=0.1, max_per_min=4)
+    for k in range(4):
+        assert s.admit("conflict", urgent=False, now=10.0 + k)
+    assert not s.admit("vertex conflict", urgent=False, now=20.0)
+    assert (s.due, s.reason) == (21.1, "vertex conflict")  # tried again a second (and the debounce) later
+    s.due = None
+    assert all(s.admit("obstacle", urgent=True, now=21.0 + k) for k in range(4 * (URGENT_REPLAN_FACTOR - 1)))
+    assert not s.admit("obstacle", urgent=True, now=30.0)  # a loop: even urgent replans wait beyond twice the limit
+    assert s.admit("obstacle", urgent=False, now=85.0)  # a minute after the last one, room again
+
+
+def test_through_the_core_a_deferred_replan_plans_nothing(tmp_path):
+    f = Fish(tmp_path)
+    f.set_off()
+    for k in range(3):  # the start and these three: the limit of the test config
+        f.t = 1.0 + k
+        f.rc = (0.5, 0.5 + f.t / 1.25)  # on schedule along row 0
+        f.core.mem.replan.request("running late", f.view().mono_s, delay_s=0.0)
+        assert kinds(f.handle(ev.ClockTick))[:1] == ["PlanRoute"]
+    f.t = 5.0
+    f.rc = (0.5, 0.5 + f.t / 1.25)
+    f.core.mem.replan.request("running late", f.view().mono_s, delay_s=0.0)
+    assert f.handle(ev.ClockTick) == []
+    assert f.core.mem.replan.due == pytest.approx(100.0 + 5.0 + 1.1)
