@@ -13,6 +13,7 @@ import logging
 import math
 
 from companion.mavlink import AUTOPILOT_COMPONENT, mavlink
+from sitl import telemetry
 from sitl.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -123,7 +124,7 @@ def _cmd_set_mission_current(v: Vehicle, p: tuple):
 def _cmd_change_speed(v: Vehicle, p: tuple):
     if p[1] <= 0:
         return M.MAV_RESULT_DENIED, None
-    v.cruise_mps = float(p[1])
+    v.guidance.cruise_mps = float(p[1])
     return M.MAV_RESULT_ACCEPTED, None
 
 
@@ -144,9 +145,9 @@ def _cmd_request_message(v: Vehicle, p: tuple):
 
 
 def _send_once(v: Vehicle, msg_id: int):
-    if not v.can_build(msg_id):
+    if not telemetry.can_build(msg_id):
         return M.MAV_RESULT_UNSUPPORTED, None
-    msg = v.build(msg_id, obstacles=None) if msg_id != M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE else None
+    msg = telemetry.build(v, msg_id) if msg_id != M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE else None
     return (M.MAV_RESULT_FAILED, None) if msg is None else (M.MAV_RESULT_ACCEPTED, msg)
 
 

@@ -1,12 +1,12 @@
 """One emulated fish: an ArduSub-like autopilot with its modes, commands, mission and telemetry.
 
-The vehicle is sans-IO like the mission protocol: `Vehicle.handle` takes one
-decoded message from a link, `Vehicle.step` advances the physics by one sim
-step, `Vehicle.telemetry` emits what is due; everything to send is queued in
+The vehicle is sans-IO like the mission protocol: `sitl.commands.handle_message`
+applies one decoded message from a link, `Vehicle.step` advances the physics by
+one sim step, `Vehicle.telemetry` emits what is due; everything to send is queued in
 ``outbox`` as `sitl.missions.Reply` (link None = every client), and ground-truth
 events in ``events``. The server (`sitl.server`) moves bytes.
 
-Behaviour copied from ArduSub SITL (SPEC 4):
+Behaviour copied from ArduSub SITL:
 
 * position invalid until ``ekf_origin_delay_s`` of sim time: GLOBAL_POSITION_INT
   carries lat = lon = 0, no LOCAL_POSITION_NED, no HOME_POSITION, AUTO refused
@@ -25,12 +25,8 @@ Behaviour copied from ArduSub SITL (SPEC 4):
   companion that replans mid-mission need not restart it by hand;
 * every other mode holds position.
 
-Guidance: pure pursuit on the current segment (aim ``lookahead`` ahead of the
-projection of the fish onto the segment from the previous waypoint), heading
-turned at most ``turn_rate_dps``, speed ``cruise * cos(heading error)^2``
-(0 beyond 90 degrees), so the fish turns nearly on the spot at a corner instead
-of swinging wide: the planner's segments are collision-free only along the
-straight line.
+The fish moves as `sitl.motion` models it and reports itself with the messages
+`sitl.telemetry` builds.
 """
 
 from __future__ import annotations
@@ -38,86 +34,33 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+
+import numpy as np
 
 from companion.mavlink import ARDUSUB_MODES, AUTOPILOT_COMPONENT, MODE_AUTO, MODE_MANUAL, mavlink
 from companion.mavlink.mission import MissionItem
+from sitl import telemetry
 from sitl.missions import NAV_COMMANDS, Area, MissionServer, Reply
+from sitl.motion import Guidance, Pose
 from sitl.params import Param, ParamTable
 from sitl.scenario import FishConfig, Scenario
-from sitl.sonar import obstacle_distance_message, scan
 from sitl.streams import DEFAULT_RATES_HZ, StreamRates
 
 log = logging.getLogger(__name__)
 
 M = mavlink
-VERTICAL_SPEED_MPS = 0.5
 LOOKAHEAD_CELLS = 0.5
 WAYPOINT_MARGIN_CELLS = 2.0  # waypoints accepted up to this far outside the grid
 KNOWN_MODES = frozenset(ARDUSUB_MODES.values()) | {2}  # + ALT_HOLD
-ARDUPILOT_VERSION = (4 << 24) | (7 << 16) | (0 << 8) | 0  # 4.7.0 dev
 
 
 class MissionRun(enum.Enum):
-    IDLE = "idle"  # not started, paused, or ended by disarming
-    ACTIVE = "active"
-    COMPLETE = "complete"
+    """Where a mission run is; each value is the MISSION_STATE that MISSION_CURRENT reports for it."""
 
-
-@dataclass
-class Pose:
-    """Where a fish is: metres from the grid's north-west corner, depth down, heading clockwise from north."""
-
-    north_m: float
-    east_m: float
-    depth_m: float
-    heading_deg: float
-    speed_mps: float = 0.0
-    yaw_rate_dps: float = 0.0
-
-
-def wrap180(deg: float) -> float:
-    """An angle in [-180, 180).
-
-    >>> wrap180(190.0), wrap180(-180.0)
-    (-170.0, -180.0)
-    """
-    return (deg + 180.0) % 360.0 - 180.0
-
-
-def aim_point(pos: tuple[float, float], origin: tuple[float, float], target: tuple[float, float],
-              lookahead_m: float) -> tuple[float, float]:
-    """The pure-pursuit aim: ``lookahead_m`` past the projection of ``pos`` on origin->target, clamped to target.
-
-    >>> aim_point((0.5, 1.0), (0.0, 0.0), (0.0, 4.0), 1.0)
-    (0.0, 2.0)
-    >>> aim_point((0.0, 3.8), (0.0, 0.0), (0.0, 4.0), 1.0)
-    (0.0, 4.0)
-    """
-    dn, de = target[0] - origin[0], target[1] - origin[1]
-    length = math.hypot(dn, de)
-    if length < 1e-9:
-        return target
-    un, ue = dn / length, de / length
-    s = (pos[0] - origin[0]) * un + (pos[1] - origin[1]) * ue
-    s = min(max(s, 0.0) + lookahead_m, length)
-    return origin[0] + un * s, origin[1] + ue * s
-
-
-def steer(pose: Pose, aim: tuple[float, float], cruise_mps: float, turn_rate_dps: float, dt: float) -> None:
-    """Turn towards ``aim`` at most ``turn_rate_dps`` and move ``dt`` seconds, slowing with the heading error."""
-    dn, de = aim[0] - pose.north_m, aim[1] - pose.east_m
-    desired = math.degrees(math.atan2(de, dn))
-    err = wrap180(desired - pose.heading_deg)
-    turn = max(-turn_rate_dps * dt, min(turn_rate_dps * dt, err))
-    pose.heading_deg = (pose.heading_deg + turn) % 360.0
-    pose.yaw_rate_dps = turn / dt
-    residual = math.radians(err - turn)
-    speed = cruise_mps * max(0.0, math.cos(residual)) ** 2
-    pose.speed_mps = min(speed, math.hypot(dn, de) / dt)
-    h = math.radians(pose.heading_deg)
-    pose.north_m += pose.speed_mps * math.cos(h) * dt
-    pose.east_m += pose.speed_mps * math.sin(h) * dt
+    IDLE = M.MISSION_STATE_NOT_STARTED  # not started, paused, or ended by disarming
+    ACTIVE = M.MISSION_STATE_ACTIVE
+    COMPLETE = M.MISSION_STATE_COMPLETE
 
 
 class Vehicle:
@@ -137,10 +80,9 @@ class Vehicle:
         self.mode = MODE_MANUAL
         self.run = MissionRun.IDLE
         self.ekf_ready = False
-        self.cruise_mps = cfg.speed_mps
-        self.turn_rate_dps = cfg.turn_rate_dps
+        self.guidance = Guidance(cfg.speed_mps, cfg.turn_rate_dps, scenario.mission.acceptance_radius_m,
+                                 LOOKAHEAD_CELLS * self.grid.cell_m)
         self.sonar = cfg.sonar
-        self.acceptance_m = scenario.mission.acceptance_radius_m
         self.origin_ne = (north, east)
         self.hold_until_s: float | None = None  # sim time at which a waypoint hold (param1) ends
         self.distance_m = 0.0
@@ -201,11 +143,11 @@ class Vehicle:
         self.t_s = t_s
         if not self.ekf_ready and self.t_s >= self.sim.ekf_origin_delay_s:
             self._set_ekf_origin()
-        before = (self.pose.north_m, self.pose.east_m)
+        before = self.pose.ne
         if self.swimming:
             self._swim(dt)
         else:
-            self.pose.speed_mps = self.pose.yaw_rate_dps = 0.0
+            self.pose.stop()
         self.distance_m += math.hypot(self.pose.north_m - before[0], self.pose.east_m - before[1])
 
     def _set_ekf_origin(self) -> None:
@@ -213,13 +155,11 @@ class Vehicle:
         lat, lon = self.grid.ne_to_latlon(*self.home_ne)
         self.mission.set_home(lat, lon, 0.0)
         self.statustext("EKF3 IMU0 origin set")
-        home = self._home_position()
-        if home is not None:
-            self.send(home)
+        self.send(telemetry.home_position(self))
 
     def _swim(self, dt: float) -> None:
         if self.hold_until_s is not None:  # NAV_WAYPOINT param1: hold at the reached waypoint
-            self.pose.speed_mps = self.pose.yaw_rate_dps = 0.0
+            self.pose.stop()
             if self.t_s >= self.hold_until_s:
                 self.hold_until_s = None
                 self._advance()
@@ -228,15 +168,8 @@ class Vehicle:
         if item is None:
             return
         target = self.grid.latlon_to_ne(item.lat, item.lon)
-        aim = aim_point((self.pose.north_m, self.pose.east_m), self.origin_ne, target, LOOKAHEAD_CELLS * self.grid.cell_m)
-        steer(self.pose, aim, self.cruise_mps, self.turn_rate_dps, dt)
-        self._dive(max(0.0, -item.z), dt)
-        if math.hypot(target[0] - self.pose.north_m, target[1] - self.pose.east_m) <= self.acceptance_m:
+        if self.guidance.follow(self.pose, self.origin_ne, target, max(0.0, -item.z), dt):
             self._reached(item, target)
-
-    def _dive(self, target_depth_m: float, dt: float) -> None:
-        dz = target_depth_m - self.pose.depth_m
-        self.pose.depth_m += max(-VERTICAL_SPEED_MPS * dt, min(VERTICAL_SPEED_MPS * dt, dz))
 
     def _current_item(self) -> MissionItem | None:
         """The navigation item being flown; DO_ items before it are applied on the way."""
@@ -251,7 +184,7 @@ class Vehicle:
 
     def _apply_do(self, item: MissionItem) -> None:
         if item.command == M.MAV_CMD_DO_CHANGE_SPEED and item.param2 > 0:
-            self.cruise_mps = item.param2
+            self.guidance.cruise_mps = item.param2
 
     def _reached(self, item: MissionItem, target: tuple[float, float]) -> None:
         """``item``, the current one (`_current_item`), is reached."""
@@ -272,7 +205,7 @@ class Vehicle:
             self.mission.current_seq = len(self.mission.items) - 1
             self.run = MissionRun.COMPLETE
             self.event("mission_complete", items=len(self.mission.items) - 1, cell=list(self.cell))
-        self.send(self._mission_current())
+        self.send(telemetry.mission_current(self))
 
     # ------------------------------------------------------------------
     # Modes and mission runs
@@ -305,8 +238,8 @@ class Vehicle:
         self.hold_until_s = None
         self.mission.current_seq = seq
         self.run = MissionRun.ACTIVE
-        self.origin_ne = (self.pose.north_m, self.pose.east_m)
-        self.send(self._mission_current())
+        self.origin_ne = self.pose.ne
+        self.send(telemetry.mission_current(self))
 
     def arm(self, armed: bool) -> int:
         if self.armed and not armed and self.mode == MODE_AUTO and self.run == MissionRun.ACTIVE:
@@ -324,12 +257,12 @@ class Vehicle:
         swimming_one = self.mode == MODE_AUTO and self.run != MissionRun.IDLE
         if n < 2:
             self.mission.current_seq, self.run = 0, MissionRun.IDLE
-            self.send(self._mission_current())
+            self.send(telemetry.mission_current(self))
         elif swimming_one:
             self._run_from(1)
         else:
             self.mission.current_seq = 1
-            self.send(self._mission_current())
+            self.send(telemetry.mission_current(self))
 
     def set_current(self, seq: int) -> bool:
         """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: jump to an item (0 means 1)."""
@@ -340,113 +273,19 @@ class Vehicle:
             self._run_from(seq)
         else:
             self.mission.current_seq = seq
-            self.send(self._mission_current())
+            self.send(telemetry.mission_current(self))
         return True
 
     # ------------------------------------------------------------------
     # Telemetry
     # ------------------------------------------------------------------
 
-    def telemetry(self, obstacles) -> None:
+    def telemetry(self, obstacles: Callable[[], np.ndarray]) -> None:
         """Queue the periodic messages due now; ``obstacles()`` gives the grid the sonar sees."""
         for msg_id in self.streams.due(self.t_s):
-            msg = self.build(msg_id, obstacles)
+            msg = telemetry.build(self, msg_id, obstacles)
             if msg is not None:
                 self.send(msg)
-
-    def can_build(self, msg_id: int) -> bool:
-        return msg_id in self._BUILDERS
-
-    def build(self, msg_id: int, obstacles=None):
-        """One message by id, or None if it cannot be sent now (e.g. no position yet)."""
-        builder = self._BUILDERS.get(msg_id)
-        if builder is None:
-            return None
-        if msg_id == M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE:
-            return builder(self, obstacles)
-        return builder(self)
-
-    def _heartbeat(self):
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if self.mode in (MODE_AUTO, ARDUSUB_MODES["GUIDED"], ARDUSUB_MODES["POSHOLD"]):
-            base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
-        if self.armed:
-            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
-        return M.MAVLink_heartbeat_message(M.MAV_TYPE_SUBMARINE, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status, 3)
-
-    def _sys_status(self):
-        sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-                   | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS)
-        health = sensors | (M.MAV_SYS_STATUS_AHRS if self.ekf_ready else 0)
-        return M.MAVLink_sys_status_message(sensors | M.MAV_SYS_STATUS_AHRS, sensors | M.MAV_SYS_STATUS_AHRS, health,
-                                            100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
-
-    def _system_time(self):
-        return M.MAVLink_system_time_message(self.unix_usec, self.time_boot_ms)
-
-    def _global_position(self):
-        lat, lon = self.latlon if self.ekf_ready else (0.0, 0.0)
-        h = math.radians(self.pose.heading_deg)
-        vn, ve = self.pose.speed_mps * math.cos(h), self.pose.speed_mps * math.sin(h)
-        alt_mm = round(-self.pose.depth_m * 1000)
-        return M.MAVLink_global_position_int_message(
-            self.time_boot_ms, round(lat * 1e7), round(lon * 1e7), alt_mm, alt_mm,
-            round(vn * 100), round(ve * 100), 0, round(self.pose.heading_deg * 100) % 36000,
-        )
-
-    def _local_position(self):
-        if not self.ekf_ready:
-            return None
-        h = math.radians(self.pose.heading_deg)
-        return M.MAVLink_local_position_ned_message(
-            self.time_boot_ms, self.pose.north_m - self.home_ne[0], self.pose.east_m - self.home_ne[1],
-            self.pose.depth_m, self.pose.speed_mps * math.cos(h), self.pose.speed_mps * math.sin(h), 0.0,
-        )
-
-    def _attitude(self):
-        yaw = math.radians(wrap180(self.pose.heading_deg))
-        return M.MAVLink_attitude_message(self.time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, math.radians(self.pose.yaw_rate_dps))
-
-    def _mission_current(self):
-        n = len(self.mission.items)
-        if n < 2:
-            state = M.MISSION_STATE_NO_MISSION
-        else:
-            state = {MissionRun.IDLE: M.MISSION_STATE_NOT_STARTED, MissionRun.ACTIVE: M.MISSION_STATE_ACTIVE,
-                     MissionRun.COMPLETE: M.MISSION_STATE_COMPLETE}[self.run]
-        return M.MAVLink_mission_current_message(self.mission.current_seq, n - 1, state, int(self.mode == MODE_AUTO))
-
-    def _home_position(self):
-        if not self.ekf_ready:
-            return None
-        home = self.mission.home
-        return M.MAVLink_home_position_message(home.x, home.y, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                               0.0, 0.0, 0.0, self.unix_usec)
-
-    def _obstacle_distance(self, obstacles):
-        distances = scan(obstacles(), self.grid, self.pose.north_m, self.pose.east_m, self.pose.heading_deg, self.sonar)
-        return obstacle_distance_message(distances, self.sonar, self.unix_usec)
-
-    def _autopilot_version(self):
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
-        return M.MAVLink_autopilot_version_message(caps, ARDUPILOT_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                                   0, 0, self.id, [0] * 18)
-
-    _BUILDERS = {
-        M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
-        M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
-        M.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
-        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position,
-        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position,
-        M.MAVLINK_MSG_ID_ATTITUDE: _attitude,
-        M.MAVLINK_MSG_ID_MISSION_CURRENT: _mission_current,
-        M.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
-        M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: _obstacle_distance,
-        M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
-    }
 
     # ------------------------------------------------------------------
     # Parameters
@@ -456,9 +295,9 @@ class Vehicle:
         real, integer = M.MAV_PARAM_TYPE_REAL32, M.MAV_PARAM_TYPE_INT32
         return ParamTable([
             Param("SYSID_THISMAV", integer, lambda: self.id),
-            Param("WPNAV_SPEED", real, lambda: self.cruise_mps * 100, self._set_speed_cms, 1.0, 2000.0),
-            Param("WPNAV_RADIUS", real, lambda: self.acceptance_m * 100, self._set_radius_cm, 1.0, 10000.0),
-            Param("ATC_RAT_YAW_MAX", real, lambda: self.turn_rate_dps, self._set_turn_rate, 1.0, 3600.0),
+            Param("WPNAV_SPEED", real, lambda: self.guidance.cruise_mps * 100, self._set_speed_cms, 1.0, 2000.0),
+            Param("WPNAV_RADIUS", real, lambda: self.guidance.acceptance_m * 100, self._set_radius_cm, 1.0, 10000.0),
+            Param("ATC_RAT_YAW_MAX", real, lambda: self.guidance.turn_rate_dps, self._set_turn_rate, 1.0, 3600.0),
             Param("SHL_SONAR_RANGE", real, lambda: self.sonar.range_m),
             Param("SHL_SONAR_FOV", real, lambda: self.sonar.fov_deg),
             Param("SHL_SONAR_SECT", integer, lambda: self.sonar.sectors),
@@ -466,10 +305,10 @@ class Vehicle:
         ])
 
     def _set_speed_cms(self, v: float) -> None:
-        self.cruise_mps = v / 100
+        self.guidance.cruise_mps = v / 100
 
     def _set_radius_cm(self, v: float) -> None:
-        self.acceptance_m = v / 100
+        self.guidance.acceptance_m = v / 100
 
     def _set_turn_rate(self, v: float) -> None:
-        self.turn_rate_dps = v
+        self.guidance.turn_rate_dps = v

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from companion.mavlink import MODE_AUTO, MODE_MANUAL, MODE_POSHOLD, mavlink
+from sitl import telemetry
 from sitl.commands import handle_message
 from sitl.missions import Reply
 from sitl.scenario import load_scenario
@@ -87,9 +88,9 @@ def test_auto_is_refused_until_the_ekf_origin_and_a_mission_exist(tmp_path):
     assert command(v, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO) == M.MAV_RESULT_FAILED
     upload(v, [(1, 5)])
     assert command(v, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO) == M.MAV_RESULT_FAILED
-    assert v._local_position() is None and v._global_position().lat == 0
+    assert telemetry.local_position(v) is None and telemetry.global_position(v).lat == 0
     run(world, 1.0)
-    assert v.ekf_ready and v._local_position() is not None
+    assert v.ekf_ready and telemetry.local_position(v) is not None
     assert command(v, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO) == M.MAV_RESULT_ACCEPTED
     assert v.mode == MODE_AUTO and v.run is MissionRun.ACTIVE
     assert command(v, M.MAV_CMD_DO_SET_MODE, 0, MODE_POSHOLD) == M.MAV_RESULT_UNSUPPORTED  # no custom-mode flag
@@ -245,7 +246,7 @@ def test_the_sonar_sees_moving_obstacles_and_the_other_fish_but_not_itself(tmp_p
     assert np.argwhere(world.sonar_view(2, world.moving_cells())).tolist() == [[1, 1], [5, 6]]
 
 
-def test_summary_has_the_spec_7_shape(tmp_path):
+def test_summary_reports_sim_time_collisions_and_each_fish(tmp_path):
     world = make_world(tmp_path, ONE_FISH)
     world.step(0.05)
     assert world.summary() == {
@@ -283,9 +284,9 @@ def test_do_change_speed_items_apply_on_the_way_and_a_trailing_one_completes_onc
     command(v, M.MAV_CMD_MISSION_START)
     run(world, 0.5)
     speed_1, speed_2 = np.float32(0.4), np.float32(0.6)  # stored items hold float32, as the wire carries
-    assert v.cruise_mps == speed_1 and v.pose.speed_mps <= speed_1
+    assert v.guidance.cruise_mps == speed_1 and v.pose.speed_mps <= speed_1
     run(world, 10.0)
-    assert v.run is MissionRun.COMPLETE and v.cruise_mps == speed_2
+    assert v.run is MissionRun.COMPLETE and v.guidance.cruise_mps == speed_2
     assert [e["event"] for e in world.events] == ["item_reached", "mission_complete"]
 
 
