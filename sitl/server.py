@@ -346,9 +346,3 @@ class Server:
             self.summary_path.write_text(json.dumps(self.world.summary()) + "\n", encoding="utf-8")
             self.summary_path = None
 
-
-def main(argv: list[str] | None = None) -> int:
-    """``shoal sitl`` (same as ``python -m sitl``)."""
-    from sitl.__main__ import main as cli_main
-
-    return cli_main(argv)
