@@ -2,7 +2,7 @@
 
 `MissionServer` takes decoded MAVLink messages and the time, and returns the
 messages to send; it never touches a socket, so every transition is testable
-with plain message objects. It behaves like ArduSub (SPEC section 4):
+with plain message objects. It behaves like ArduSub:
 
 Upload (one transaction at a time, with one partner link)::
 

@@ -23,7 +23,7 @@ error names the file and the field (``paper30.toml: fish[1].start: ...``):
     ``sonar`` table: ``range_m`` (5), ``fov_deg`` (120), ``sectors`` (24, at most
     72), ``rate_hz`` (5), ``min_m`` (0.1); and optionally a MAVLink 2 signing key,
     ``signing_key_file = PATH`` (hex, mode 0600) or ``signing_key_env = NAME``,
-    the same keys as the fleet config (SPEC 5).
+    the same keys as the fleet config.
 ``[link]``
     Faults on every fish's link: ``loss`` (probability that each message, in
     either direction, is dropped), ``latency_ms`` (one-way delay, wall clock,

@@ -12,7 +12,7 @@ Time: the physics advances in fixed sim steps (``physics_hz``); sim time is
 paced against the wall clock at ``--speedup`` (1 = real time). If the machine
 cannot keep up, sim time slows down rather than skipping steps.
 
-Signing (SPEC 5): a fish with a key signs everything it sends, and refuses
+Signing: a fish with a key signs everything it sends, and refuses
 unsigned (or wrongly signed) commands, mode changes, parameter writes and
 mission uploads; other unsigned messages (heartbeats, requests for telemetry,
 downloads) are still read.

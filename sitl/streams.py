@@ -5,7 +5,7 @@ to the next connection (as on ArduPilot). Intervals are in sim seconds, so at
 ``--speedup X`` a 4 Hz stream arrives 4 X times per wall second, like
 ArduPilot's SITL.
 
-Default rates (chosen to satisfy SPEC 5 without any request): HEARTBEAT,
+Default rates (what a client gets without asking for any): HEARTBEAT,
 SYS_STATUS, SYSTEM_TIME and MISSION_CURRENT at 1 Hz; GLOBAL_POSITION_INT,
 LOCAL_POSITION_NED and ATTITUDE at 4 Hz; OBSTACLE_DISTANCE at the sonar's
 ``rate_hz``. (A real ArduSub SITL streams only GLOBAL_POSITION_INT, at about

@@ -4,7 +4,7 @@
 obstacles, detects collisions and queues each fish's telemetry (its sonar sees
 static, uncharted and moving obstacles and the other fish's cells).
 
-A collision (SPEC 7) is a fish centre inside a blocked cell (charted or
+A collision is a fish centre inside a blocked cell (charted or
 uncharted) or a moving obstacle's cell, or two fish centres closer than half a
 cell. Each is counted once, when it starts: a fish that stays in (or slides
 along) obstacle cells has one collision until it is out again. The total counts
@@ -148,7 +148,7 @@ class World:
     # ------------------------------------------------------------------
 
     def truth(self) -> list[dict]:
-        """One ground-truth record per fish (SPEC 7)."""
+        """One ground-truth record per fish, as the ``--log`` file carries it; log readers depend on these keys."""
         out = []
         for v in self.vehicles.values():
             lat, lon = v.latlon
@@ -162,7 +162,7 @@ class World:
         return out
 
     def summary(self) -> dict:
-        """The ``--summary`` object (SPEC 7)."""
+        """The ``--summary`` object; the benchmarks and tests that read it depend on these keys."""
         return {
             "sim_time_s": round(self.t_s, 3),
             "unix_start_s": round(self.unix_start_s, 3),
