@@ -12,7 +12,7 @@ Time: the physics advances in fixed sim steps (``physics_hz``); sim time is
 paced against the wall clock at ``--speedup`` (1 = real time). If the machine
 cannot keep up, sim time slows down rather than skipping steps.
 
-Signing (SPEC 5): a fish with a key signs everything it sends, and refuses
+Signing: a fish with a key signs everything it sends, and refuses
 unsigned (or wrongly signed) commands, mode changes, parameter writes and
 mission uploads; other unsigned messages (heartbeats, requests for telemetry,
 downloads) are still read.
@@ -346,9 +346,3 @@ class Server:
             self.summary_path.write_text(json.dumps(self.world.summary()) + "\n", encoding="utf-8")
             self.summary_path = None
 
-
-def main(argv: list[str] | None = None) -> int:
-    """``shoal sitl`` (same as ``python -m sitl``)."""
-    from sitl.__main__ import main as cli_main
-
-    return cli_main(argv)
