@@ -1,0 +1,171 @@
+"""The pymavlink connection of one link: opening (with MAVLink 2 signing), receiving, sending, closing.
+
+All access to the pymavlink connection (receive and send) is serialised by one
+lock, because pymavlink's encoder and sockets are not thread-safe.
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import threading
+from dataclasses import dataclass
+
+from companion.mavlink import mavutil
+from companion.mavlink.mission import Endpoints
+
+log = logging.getLogger(__name__)
+
+RECV_POLL_S = 0.05
+"""Longest the reader waits for input before it runs its periodic tasks."""
+RECONNECT_BACKOFF_S = 0.5
+"""Pause between reconnection attempts after a connection error."""
+
+
+class LinkError(Exception):
+    """A link that cannot be opened, is closed, or a vehicle that did not answer in time."""
+
+
+@dataclass
+class LinkCounters:
+    """Counts for the monitor; written by the reader thread, and by senders under the connection's lock."""
+
+    received: int = 0
+    bad_data: int = 0
+    foreign_system: int = 0
+    bad_values: int = 0  # messages from the vehicle refused for NaN or impossible values (position off the globe)
+    obstacles_dropped: int = 0
+    io_errors: int = 0
+    handler_errors: int = 0
+    reconnects: int = 0
+    sent: int = 0
+    heartbeats_sent: int = 0
+    lost: int = 0
+
+
+class Connection:
+    """One pymavlink connection, opened at once; ``closing`` is set when the link begins to close.
+
+    Parameters
+    ----------
+    connection
+        A pymavlink connection string (see `companion.mavlink.link.VehicleLink`).
+    endpoints
+        The companion's own ids (``own_system``, ``own_component``) are the sender's.
+    name
+        How errors and logs name the vehicle.
+    counters
+        Where sends and send errors are counted.
+    baud, retries, signing_key
+        As `companion.mavlink.link.VehicleLink` takes them, and raises for them
+        as it does: `LinkError` for a connection that cannot be opened,
+        ``ValueError`` for a key that is not 32 bytes.
+    """
+
+    def __init__(
+        self, connection: str, endpoints: Endpoints, *, name: str, counters: LinkCounters, baud: int,
+        retries: int, signing_key: bytes | None,
+    ) -> None:  # fmt: skip
+        self.connection = connection
+        self.name = name
+        self.counters = counters
+        self.closing = threading.Event()
+        self._io_lock = threading.Lock()
+        self._socket = None  # the TCP socket last seen, to notice pymavlink's reconnections
+        self._conn = self._open(endpoints, baud, retries, signing_key)
+
+    def _open(self, ep: Endpoints, baud: int, retries: int, signing_key: bytes | None):
+        try:
+            conn = mavutil.mavlink_connection(
+                self.connection, baud=baud, source_system=ep.own_system, source_component=ep.own_component,
+                autoreconnect=True, retries=retries, reconnect_delay=RECONNECT_BACKOFF_S,
+            )  # fmt: skip
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"{self.name}: cannot open {self.connection}: {exc}") from exc
+        if hasattr(conn, "retries"):
+            conn.retries = 0  # reconnect once per reader turn; the reader paces the attempts
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                conn.close()
+                raise ValueError(f"{self.name}: signing key must be 32 bytes, not {len(signing_key)}")
+            conn.setup_signing(bytes(signing_key), sign_outgoing=True)
+        log.info("%s: opened %s", self.name, self.connection)
+        return conn
+
+    # -- receiving (reader thread) ------------------------------------------
+
+    def wait_for_input(self) -> bool:
+        """Wait up to `RECV_POLL_S` for input (`RECONNECT_BACKOFF_S` while disconnected).
+
+        Returns whether pymavlink opened a new TCP connection since the last
+        call: the server may treat it as a new client.
+        """
+        fd, reconnected = self._readable_fd()
+        if fd is None:  # disconnected; the next recv reconnects
+            self.closing.wait(RECONNECT_BACKOFF_S)
+        else:
+            select.select([fd], [], [], RECV_POLL_S)
+        return reconnected
+
+    def _readable_fd(self):
+        conn = self._conn
+        reconnected = False
+        if isinstance(conn, mavutil.mavtcp):
+            # pymavlink's TCP reconnect opens a new socket but leaves the old fd in conn.fd
+            fd = None if conn.port is None else conn.port.fileno()
+            if fd is not None and conn.port is not self._socket:
+                reconnected = self._socket is not None
+                self._socket = conn.port
+            conn.fd = fd
+        return conn.fd, reconnected
+
+    def recv_msg(self):
+        """The next message received, or None when there is none."""
+        with self._io_lock:
+            return self._conn.recv_msg()
+
+    # -- sending ------------------------------------------------------------
+
+    def send(self, msg) -> None:
+        """Send one message; raise `LinkError` if the link is closed.
+
+        A socket error is counted, not raised: the message is as good as lost on
+        the wire, and every protocol here resends on its own timeouts.
+        """
+        if self.closing.is_set():
+            raise LinkError(f"{self.name}: link is closed")
+        with self._io_lock:  # also keeps the counters exact: two threads send
+            try:
+                self._conn.mav.send(msg)
+                self.counters.sent += 1
+            except OSError as exc:
+                self.counters.io_errors += 1
+                log.debug("%s: sending %s failed: %s", self.name, msg.get_type(), exc)
+
+    def send_all(self, msgs) -> None:
+        for msg in msgs:
+            self.send(msg)
+
+    def send_quietly(self, msg) -> None:
+        """`send` for the reader thread, which stops on its own when the link closes."""
+        try:
+            self.send(msg)
+        except LinkError:
+            pass
+
+    # -- closing ------------------------------------------------------------
+
+    def close(self) -> None:
+        """Close the pymavlink connection, once the reader has stopped.
+
+        Also safe when the vehicle went away first: pymavlink's TCP connection
+        then holds no socket (``port`` None) and its own ``close`` would raise.
+        """
+        with self._io_lock:
+            if isinstance(self._conn, mavutil.mavtcp) and self._conn.port is None:
+                log.debug("%s: closed (the vehicle had already dropped the connection)", self.name)
+            else:
+                try:
+                    self._conn.close()
+                except OSError as exc:
+                    log.debug("%s: closing %s: %s", self.name, self.connection, exc)

@@ -1,0 +1,128 @@
+"""Mission transfers over a live link: the sans-IO machines of `companion.mavlink.mission`, driven.
+
+One transfer runs at a time per link. The reader thread hands every
+mission-protocol message to `MissionClient.deliver`; the thread that asked for
+the transfer feeds them to the machine and sends what it answers.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Sequence
+
+from companion.mavlink.connection import Connection, LinkError
+from companion.mavlink.mission import (
+    Endpoints,
+    MissionDownload,
+    MissionDownloadError,
+    MissionItem,
+    MissionUpload,
+    MissionUploadError,
+    UploadResult,
+)
+
+log = logging.getLogger(__name__)
+
+TRANSFER_POLL_S = 0.02
+"""Tick of a mission transfer's timers while no message arrives."""
+MISSION_MESSAGES = frozenset(
+    {"MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT"}
+)
+"""The messages `MissionClient.deliver` takes from the reader."""
+
+
+class MissionClient:
+    """Uploads and downloads for one link.
+
+    Parameters
+    ----------
+    name
+        How errors and logs name the vehicle.
+    endpoints
+        The vehicle's and the companion's ids, for the state machines.
+    conn
+        The connection to send on; a transfer ends with `LinkError` when it closes.
+    """
+
+    def __init__(self, name: str, endpoints: Endpoints, conn: Connection) -> None:
+        self.name = name
+        self.endpoints = endpoints
+        self._conn = conn
+        self._lock = threading.Lock()
+        self._inbox: queue.Queue | None = None
+
+    def deliver(self, msg, now: float) -> None:
+        """Hand a mission-protocol message (reader thread) to the transfer running, if any."""
+        inbox = self._inbox
+        if inbox is not None:
+            inbox.put(msg)
+
+    def upload(self, items: Sequence[MissionItem], timeout_s: float) -> UploadResult:
+        """Upload a whole mission (seq 0 first) with `MissionUpload`; block until it ends.
+
+        Returns the outcome rather than raising for a refused or timed-out upload
+        (``UploadResult.ok``, ``error``); `check` turns it into an exception.
+
+        Raises
+        ------
+        LinkError
+            If the link is closed.
+        """
+        machine = MissionUpload(items, self.endpoints)
+        start = time.monotonic()
+        self._run(machine, timeout_s)
+        error = machine.error if machine.done else "timeout"
+        result = UploadResult(
+            ok=machine.ok, error=None if machine.ok else error, elapsed_s=time.monotonic() - start,
+            retries=machine.resends, verified=machine.verified,
+        )  # fmt: skip
+        log.info("%s: upload of %d items %s in %.3f s (%d resends)", self.name, len(items),
+                 "accepted" if result.ok else f"failed ({result.error})", result.elapsed_s, result.retries)  # fmt: skip
+        return result
+
+    def check(self, result: UploadResult) -> UploadResult:
+        """``result`` if it is ok; otherwise raise `MissionUploadError` naming the fish and the error."""
+        if not result.ok:
+            raise MissionUploadError(f"{self.name}: mission upload failed: {result.error} after {result.elapsed_s:.2f} s")
+        return result
+
+    def download(self, timeout_s: float) -> list[MissionItem]:
+        """Download the vehicle's mission with `MissionDownload`.
+
+        Raises
+        ------
+        MissionDownloadError
+            If the vehicle refuses or does not answer in time.
+        """
+        machine = MissionDownload(self.endpoints)
+        self._run(machine, timeout_s)
+        if not machine.ok:
+            error = machine.error if machine.done else "timeout"
+            raise MissionDownloadError(f"{self.name}: mission download failed: {error}")
+        return machine.items
+
+    def _run(self, machine, timeout_s: float) -> None:
+        """Drive a mission state machine with the messages the reader routes here, until done or timeout."""
+        with self._lock:
+            inbox: queue.Queue = queue.Queue()
+            self._inbox = inbox
+            try:
+                start = time.monotonic()
+                self._conn.send_all(machine.start(start))
+                while not machine.done:
+                    now = time.monotonic()
+                    if self._conn.closing.is_set():
+                        raise LinkError(f"{self.name}: link closed during a mission transfer")
+                    if now - start >= timeout_s:
+                        return
+                    try:
+                        msg = inbox.get(timeout=min(TRANSFER_POLL_S, start + timeout_s - now))
+                        self._conn.send_all(machine.on_message(msg, time.monotonic()))
+                    except queue.Empty:
+                        pass
+                    self._conn.send_all(machine.poll(time.monotonic()))
+            finally:
+                self._inbox = None
