@@ -86,8 +86,9 @@ class ConnectRequests:
         self.rates_attempts += 1
         self.rates_next_s = now + RATE_RETRY_S
         self.streams_seen = set()
+        interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
         return [
-            command_long_msg(self.target_system, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, [msg_id, 1e6 / hz, 0, 0, 0, 0, 0])
+            command_long_msg(self.target_system, interval, 0, [msg_id, 1e6 / hz, 0, 0, 0, 0, 0])
             for msg_id, hz in STREAM_RATES_HZ.items()
         ]
 

@@ -46,7 +46,6 @@ def _on_globe(lat_e7: int, lon_e7: int) -> bool:
     return -900_000_000 <= lat_e7 <= 900_000_000 and -1_800_000_000 <= lon_e7 <= 1_800_000_000
 
 
-
 class Telemetry:
     """The latest `VehicleState` of one vehicle, its fleet clock and its sonar readings.
 
