@@ -1,4 +1,4 @@
-"""Issue #7 item 2: consecutive mission uploads through a link that loses 30 % each way.
+"""Consecutive mission uploads through a link that loses 30 % each way.
 
 The emulator runs ``tests/data/link_loss30.toml`` ([link] loss = 0.3, seeded),
 so every message in either direction is dropped with probability 0.3. A

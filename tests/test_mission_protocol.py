@@ -69,7 +69,7 @@ class SimVehicle:
     """The vehicle side of the mission protocol, sans-IO like the machines under test.
 
     ``rerequest_s``: how long it waits for an item before asking again (ArduPilot: 1 s;
-    the MAVLink spec's item timeout: 0.25 s). ``upload_timeout_s``: silence after which it
+    the mission protocol's recommended item timeout: 0.25 s). ``upload_timeout_s``: silence after which it
     cancels an upload (ArduPilot: 8 s).
     """
 
@@ -489,7 +489,7 @@ def test_download_after_upload_reports_non_int_frames_that_match_by_meaning():
 SEEDS = range(150)
 
 
-@pytest.mark.parametrize("rerequest_s", [ITEM_TIMEOUT_S, 1.0], ids=["spec-vehicle", "ardupilot-vehicle"])
+@pytest.mark.parametrize("rerequest_s", [ITEM_TIMEOUT_S, 1.0], ids=["protocol-timing-vehicle", "ardupilot-vehicle"])
 def test_upload_of_21_items_completes_under_30_percent_loss_both_ways(rerequest_s):
     items = mission(20)
     outcomes, durations = [], []

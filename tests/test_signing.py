@@ -1,4 +1,4 @@
-"""Issue #7 item 6: MAVLink 2 signing end to end (SPEC 5).
+"""MAVLink 2 signing end to end.
 
 The emulator's fish holds a key from ``signing_key_file``; the companion's
 `VehicleLink` holds the same key. A ground station without a key, and one with
