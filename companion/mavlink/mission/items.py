@@ -6,24 +6,13 @@ import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from companion.mavlink import mavlink, same_frame
+from companion.mavlink import SUPPORTED_MISSION_FRAMES, mavlink, same_frame
 from companion.mavlink.mission.protocol import MISSION_TYPE
 
 
 def _f32(value: float) -> float:
     """``value`` rounded to float32, as it travels in a MAVLink float field."""
     return struct.unpack("<f", struct.pack("<f", float(value)))[0]
-
-
-def _is_global(frame: int) -> bool:
-    return frame in (
-        mavlink.MAV_FRAME_GLOBAL,
-        mavlink.MAV_FRAME_GLOBAL_INT,
-        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-        mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-    )
 
 
 @dataclass(frozen=True)
@@ -73,7 +62,7 @@ class MissionItem:
         """The item carried by a MISSION_ITEM_INT or a legacy MISSION_ITEM message."""
         x, y = msg.x, msg.y
         if msg.get_type() == "MISSION_ITEM":
-            scale = 1e7 if _is_global(msg.frame) else 1e4
+            scale = 1e7 if msg.frame in SUPPORTED_MISSION_FRAMES else 1e4  # those are the global frames
             x, y = round(x * scale), round(y * scale)
         return cls(
             frame=msg.frame, command=msg.command, x=x, y=y, z=msg.z,
