@@ -8,7 +8,7 @@ import sys
 # subcommand -> (module with main(argv), one-line help)
 COMMANDS = {
     "plan": ("companion.plan_cmd", "plan one path on a map file (adaptive ACO or A*)"),
-    "bench": ("companion.bench", "benchmark the planner against the exact optimum and the paper"),
+    "bench": ("companion.bench.suite", "benchmark the planner against the exact optimum and the paper"),
     "sitl": ("sitl.__main__", "run the fish emulator (MAVLink vehicles like ArduSub SITL)"),
     "companion": ("companion.daemon", "run the companion daemon for the fleet or some fish"),
     "monitor": ("companion.monitor", "watch the fleet's plans over Zenoh"),

@@ -15,11 +15,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import queue
 import signal
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,63 +24,7 @@ from pathlib import Path
 from companion import bus as busmod
 from companion.config import ConfigError, load_fleet
 from companion.grid import path_length
-
-READY_TIMEOUT_S = 60.0
-
-
-def free_port() -> int:
-    """An ephemeral TCP port on loopback that was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_base(count: int) -> int:
-    """A base port with base + 10 i free for i < count (the emulator's port convention)."""
-    for _ in range(200):
-        base = free_port()
-        if base + 10 * count > 65000:
-            continue
-        try:
-            for i in range(count):
-                with socket.socket() as s:
-                    s.bind(("127.0.0.1", base + 10 * i))
-            return base
-        except OSError:
-            continue
-    raise RuntimeError("no free port range for the emulator")
-
-
-class Child:
-    """A child process whose output goes to a file; ready when a line appears in it."""
-
-    def __init__(self, name: str, args: list[str], log_path: Path):
-        self.name = name
-        self.log_path = log_path
-        self._log = open(log_path, "w", encoding="utf-8")
-        self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
-                                      env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
-
-    def wait_for(self, text: str, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if text in self.log_path.read_text(encoding="utf-8", errors="replace"):
-                return
-            if self.popen.poll() is not None:
-                break
-            time.sleep(0.1)
-        tail = self.log_path.read_text(encoding="utf-8", errors="replace").splitlines()[-15:]
-        raise RuntimeError(f"{self.name} did not start (exit code {self.popen.poll()}):\n  " + "\n  ".join(tail))
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        if self.popen.poll() is None:
-            os.killpg(self.popen.pid, signal.SIGINT)
-            try:
-                self.popen.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(5)
-        self._log.close()
+from companion.launch import Launch
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -107,34 +48,25 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    children: list[Child] = []
     interrupted = []
     signal.signal(signal.SIGTERM, lambda *_: interrupted.append(1))
     try:
-        return _run(cfg, scenario, args, out, children, interrupted)
+        with Launch() as procs:
+            return _run(cfg, scenario, args, out, procs, interrupted)
     except KeyboardInterrupt:
         print("\nshoal demo: interrupted", file=sys.stderr)
         return 1
     except RuntimeError as exc:
         print(f"shoal demo: {exc}", file=sys.stderr)
         return 1
-    finally:
-        for c in reversed(children):
-            c.stop()
 
 
-def _run(cfg, scenario, args, out: Path, children: list, interrupted: list) -> int:
+def _run(cfg, scenario, args, out: Path, procs: Launch, interrupted: list) -> int:
     import zenoh
 
-    py = sys.executable
-    sitl = Child("emulator", [py, "-m", "sitl", "--scenario", args.scenario, "--speedup", str(args.speedup),
-                              "--log", str(out / "sitl-log.jsonl"), "--summary", str(out / "sitl-summary.json")],
-                 out / "sitl.log")
-    children.append(sitl)
-    sitl.wait_for("shoal-sitl ready", READY_TIMEOUT_S)
-    comp = Child("companion", [py, "-m", "companion", "--config", args.config], out / "companion.log")
-    children.append(comp)
-    comp.wait_for("companion ready", READY_TIMEOUT_S)
+    procs.emulator(args.scenario, speedup=args.speedup, truth_log=out / "sitl-log.jsonl",
+                   summary=out / "sitl-summary.json", log_path=out / "sitl.log")
+    procs.companion(args.config, log_path=out / "companion.log")
     endpoints = list(cfg.zenoh.listen or cfg.zenoh.connect)
     conf = busmod.zenoh_config("peer", (), endpoints, None)
     goals = {f.id: f.goal for f in cfg.fish}
@@ -146,7 +78,7 @@ def _run(cfg, scenario, args, out: Path, children: list, interrupted: list) -> i
         states: dict[int, str] = {}
         while time.monotonic() - t0 < args.timeout and not interrupted:
             _drain(b, latest, first, states, plans_file)
-            if any(c.popen.poll() is not None for c in children):
+            if procs.exited():
                 raise RuntimeError(f"a child process exited early; see {out}/sitl.log and {out}/companion.log")
             _progress(goals, latest, states, time.monotonic() - t0)
             if all(latest.get(f, {}).get("status") == "reached" for f in goals):
@@ -154,8 +86,7 @@ def _run(cfg, scenario, args, out: Path, children: list, interrupted: list) -> i
         b.close()
     sys.stderr.write("\n")
     elapsed = time.monotonic() - t0
-    for c in reversed(children):
-        c.stop()
+    procs.stop()  # the emulator writes its summary as it stops
     return _report(cfg, scenario, out, goals, latest, first, elapsed)
 
 

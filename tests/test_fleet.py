@@ -147,7 +147,7 @@ def test_a_companion_serving_some_fish_ranks_the_others_by_the_fleet_config(tmp_
 
 
 def test_bench_fleet_explains_a_collision_with_the_plans_followed():
-    from companion.bench_fleet import computed, explain_collisions
+    from companion.bench.fleet import computed, explain_collisions
 
     def plan(fish, seq, stamp, cells, times, status="planned"):
         return {"fish": fish, "seq": seq, "stamp": stamp, "cells": cells, "times": times, "status": status,
@@ -168,7 +168,7 @@ def test_bench_fleet_explains_a_collision_with_the_plans_followed():
 
 
 def test_bench_fleet_closest_approach_is_over_fish_at_the_same_tick(tmp_path):
-    from companion.bench_fleet import closest_approach
+    from companion.bench.fleet import closest_approach
 
     rows = [{"t": 0.0, "fish": 1, "north": 0.0, "east": 0.0}, {"t": 0.0, "fish": 2, "north": 0.0, "east": 3.0},
             {"t": 0.0, "fish": 3, "north": 4.0, "east": 0.0},
@@ -182,7 +182,7 @@ def test_bench_fleet_closest_approach_is_over_fish_at_the_same_tick(tmp_path):
 
 
 def test_bench_fleet_deals_fish_to_processes_and_rewrites_their_endpoints():
-    from companion.bench_fleet import rewrite_config, split
+    from companion.bench.fleet import rewrite_config, split
 
     assert split(list(range(1, 8)), 3) == [[1, 4, 7], [2, 5], [3, 6]]
     assert split([1, 2], 4) == [[1], [2]]

@@ -24,7 +24,8 @@ from pathlib import Path
 import pytest
 from procs import ROOT, Proc, free_port_base, python_module
 
-from companion.mavlink.bench_upload import GRID, nearest_rank
+from companion.bench.core import nearest_rank
+from companion.bench.upload import GRID
 from companion.mavlink.link import VehicleLink
 from companion.mavlink.mission import waypoint_items
 

@@ -149,7 +149,7 @@ def test_unwritable_plot_is_exit_2(wall_map, tmp_path, capsys):
 
 
 def test_bench_stats_of_hand_runs():
-    from companion.bench import Run, Stats
+    from companion.bench.planner import Run, Stats
 
     runs = [Run(True, 10.0, 1.0, 2.0, 1), Run(True, 12.0, 1.2, 4.0, 3), Run(False, math.inf, math.inf, 6.0, 0)]
     s = Stats.of(runs)
@@ -159,17 +159,18 @@ def test_bench_stats_of_hand_runs():
 
 
 def test_bench_targets_table_marks_unmeasured_rows():
-    from companion.bench import SPEC_TARGETS, Target, targets_table
+    from companion.bench.core import TARGETS, Target
+    from companion.bench.report import targets_table
 
-    what, target = SPEC_TARGETS[0]
+    what, target = TARGETS[0]
     t = targets_table([Target(what, target, "19.0 ms", False)])
-    assert len(t.rows) == len(SPEC_TARGETS)
+    assert len(t.rows) == len(TARGETS)
     assert t.rows[0] == [what, target, "19.0 ms", "MISS"]
     assert t.rows[-1][2].startswith("not measured") and t.rows[-1][3] == "—"
 
 
 def test_bench_cases_are_seeded_and_solvable():
-    from companion.bench import Setting, solvable_cases
+    from companion.bench.planner import Setting, solvable_cases
 
     a, drawn = solvable_cases(Setting(12, 0.3), trials=4, seed=1)
     b, _ = solvable_cases(Setting(12, 0.3), trials=4, seed=1)
@@ -182,7 +183,7 @@ def test_bench_cases_are_seeded_and_solvable():
 def test_bench_progress_bar_redraws_in_place():
     import io
 
-    from companion.bench import Progress
+    from companion.bench.core import Progress
 
     stream = io.StringIO()
     p = Progress(4, stream)

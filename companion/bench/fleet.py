@@ -1,4 +1,4 @@
-"""``python -m companion.bench_fleet``: the 16-fish fleet measurement (issue #5), emulator + companion end to end.
+"""The ``fleet`` benchmark: 16 fish on 64 x 64, emulator + companion end to end.
 
 Runs ``config/scenarios/fleet16.toml`` (64 x 64, 16 fish whose routes cross)
 in the emulator at ``--speedup`` and the companion for the whole fleet
@@ -23,8 +23,10 @@ Writes ``bench-fleet.json``, ``plans.jsonl``, ``sitl.log``, ``companion.log``
 ``--out``; with collisions, the plan each colliding fish followed. Exit code 0 only if every fish
 arrived with zero collisions. Not part of the test suite (minutes of wall time).
 
-``shoal bench`` runs it once at ``--speedup 2`` as its ``fleet`` benchmark
-(SPEC section 8's fleet row, and a table per fish).
+Run it on its own with ``shoal bench fleet [--speedup 2 --processes K --out DIR]``
+(or ``python -m companion.bench.fleet``); ``shoal bench`` runs it once at
+``--speedup 2`` in a child process, for the fleet row of the targets and a
+table per fish.
 """
 
 from __future__ import annotations
@@ -42,18 +44,9 @@ import time
 from pathlib import Path
 
 from companion import bus as busmod
-from companion.bench import (
-    SPEC_TARGETS,
-    Benchmark,
-    BenchOptions,
-    BenchOutput,
-    Progress,
-    Table,
-    Target,
-    register,
-)
+from companion.bench.core import TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target
 from companion.config import ConfigError, load_fleet
-from companion.demo import READY_TIMEOUT_S, Child, free_base, free_port
+from companion.launch import COMPANION_READY, Launch, free_base, free_port
 
 DEFAULT_SCENARIO = "config/scenarios/fleet16.toml"
 DEFAULT_CONFIG = "config/fleet16.toml"
@@ -150,7 +143,7 @@ def explain_collisions(events: list[dict], plans: list[dict], unix_start_s: floa
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m companion.bench_fleet", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="shoal bench fleet", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO)
     ap.add_argument("--config", default=DEFAULT_CONFIG)
     ap.add_argument("--speedup", type=float, default=2.0, help="emulator speedup (default 2)")
@@ -182,35 +175,27 @@ def main(argv: list[str] | None = None) -> int:
         path.write_text(text)
         log_name = "companion.log" if len(groups) == 1 else f"companion-{k}.log"
         companions.append((path, group if len(groups) > 1 else None, out / log_name))
-    children: list[Child] = []
     try:
-        return _run(cfg, args, out, companions, base, endpoints, children)
+        with Launch() as procs:
+            return _run(cfg, args, out, companions, base, endpoints, procs)
     except RuntimeError as exc:
         print(f"bench_fleet: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("bench_fleet: interrupted", file=sys.stderr)
         return 1
-    finally:
-        for c in reversed(children):
-            c.stop()
 
 
-def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], children: list) -> int:
+def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], procs: Launch) -> int:
     import zenoh
 
-    py = sys.executable
-    sitl = Child("emulator", [py, "-m", "sitl", "--scenario", args.scenario, "--speedup", str(args.speedup),
-                              "--base-port", str(base), "--summary", str(out / "sitl-summary.json"),
-                              "--log", str(out / "sitl-log.jsonl")], out / "sitl.log")
-    children.append(sitl)
-    sitl.wait_for("shoal-sitl ready", READY_TIMEOUT_S)
-    for path, group, log_path in companions:
-        fish = ["--fish", *map(str, group)] if group else []
-        comp = Child(log_path.stem, [py, "-m", "companion", "--config", str(path), *fish], log_path)
-        children.append(comp)
-    for comp in children[1:]:
-        comp.wait_for("companion ready", READY_TIMEOUT_S)
+    procs.emulator(args.scenario, speedup=args.speedup, base_port=base, summary=out / "sitl-summary.json",
+                   truth_log=out / "sitl-log.jsonl", log_path=out / "sitl.log")
+    # all companions start at once, then each is waited for: they start up side by side
+    started = [procs.companion(path, fish=group or (), log_path=log_path, name=log_path.stem, ready=None)
+               for path, group, log_path in companions]
+    for comp in started:
+        comp.wait_for(COMPANION_READY)
     goals = {f.id: f.goal for f in cfg.fish}
     plans: list[dict] = []
     latest: dict[int, dict] = {}
@@ -235,14 +220,13 @@ def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], chil
                 plans.append(msg.data)
                 if msg.fish not in latest or msg.data["seq"] > latest[msg.fish]["seq"]:
                     latest[msg.fish] = msg.data
-            if any(c.popen.poll() is not None for c in children):
+            if procs.exited():
                 raise RuntimeError(f"a child process exited early; see the logs in {out}/")
             if all(latest.get(f, {}).get("status") == "reached" for f in goals):
                 break
         b.close()
     wall_s = time.monotonic() - t0
-    for c in reversed(children):
-        c.stop()
+    procs.stop()  # the emulator writes its summary as it stops
     with open(out / "plans.jsonl", "w", encoding="utf-8") as f:
         f.writelines(json.dumps(p) + "\n" for p in plans)
     return _report(out, goals, plans, latest, wall_s, args.speedup, len(companions))
@@ -311,15 +295,15 @@ def fleet_work(opts: BenchOptions) -> int:
 
 
 def run_fleet(opts: BenchOptions, progress: Progress) -> BenchOutput:
-    """One fleet run in a child process (``python -m companion.bench_fleet``), as `shoal bench`'s ``fleet``."""
+    """One fleet run in a child process (``python -m companion.bench.fleet``), as `shoal bench`'s ``fleet``."""
     progress.step(f"16 fish on 64 x 64 at speedup {BENCH_SPEEDUP:g} (~80 s)", n=0)
     with tempfile.TemporaryDirectory(prefix="shoal-bench-fleet-") as tmp:
-        proc = subprocess.run([sys.executable, "-m", "companion.bench_fleet", "--speedup", str(BENCH_SPEEDUP),
+        proc = subprocess.run([sys.executable, "-m", "companion.bench.fleet", "--speedup", str(BENCH_SPEEDUP),
                                "--out", tmp], capture_output=True, text=True, check=False)
         path = Path(tmp) / "bench-fleet.json"
         report = json.loads(path.read_text()) if path.exists() else None
     progress.step(n=1)
-    what, target = SPEC_TARGETS[9]
+    what, target = TARGETS[9]
     if report is None:
         tail = " ".join((proc.stderr or proc.stdout).strip().splitlines()[-2:])
         return BenchOutput([], [Target(what, target, f"run failed (exit {proc.returncode}): {tail}", False)])
@@ -345,8 +329,8 @@ def run_fleet(opts: BenchOptions, progress: Progress) -> BenchOutput:
     return BenchOutput([table], [Target(what, target, measured, passed)])
 
 
-register(Benchmark("fleet", "16 fish on 64 x 64: emulator + companion, collisions and planning",
-                   fleet_work, run_fleet))
+BENCHMARK = Benchmark("fleet", "16 fish on 64 x 64: emulator + companion, collisions and planning",
+                      fleet_work, run_fleet, main)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""``python -m companion.bench_moving``: one fish against a shuttle across its route, at every phase.
+"""The ``moving`` benchmark: one fish against a shuttle across its route, at every phase.
 
 The scenario of ``tests/test_companion_e2e.py``'s moving-obstacle test: open
 water 12 x 12, fish 1 from (5, 1) to (5, 10) along row 5, and a shuttle
@@ -13,8 +13,9 @@ the companion's log: replans, stops, and whether it saw the shuttle move.
 
 Writes ``bench-moving.json`` and each run's logs under ``--out``. Exit code 0
 only if every run arrived with zero collisions. Not part of the test suite
-(about 10 s of wall time per run). ``shoal bench`` runs it with 4 phases as
-its ``moving`` benchmark.
+(about 10 s of wall time per run). Run it on its own with ``shoal bench
+moving [--runs 12 --speedup 4 --timeout 60 --out DIR]`` (or ``python -m
+companion.bench.moving``); ``shoal bench`` runs 4 phases of it.
 """
 
 from __future__ import annotations
@@ -27,33 +28,25 @@ import tempfile
 import time
 from pathlib import Path
 
-from companion.bench import Benchmark, BenchOptions, BenchOutput, Progress, Table, register
-from companion.demo import READY_TIMEOUT_S, Child, free_base, free_port
+from companion.bench.core import Benchmark, BenchOptions, BenchOutput, Progress, Table
+from companion.launch import Launch, LaunchError, fleet_toml, free_base, free_port, scenario_toml
 
 SHUTTLE = [(r, 6) for r in range(2, 9)] + [(r, 6) for r in range(7, 2, -1)]  # 12 points, a cell apart
 SHUTTLE_SPEED_MPS = 0.3
 START, GOAL = (5, 1), (5, 10)
-GRID = """[grid]
-rows = 12
-cols = 12
-cell_m = 1.0
-origin = [33.8103, -118.3939]
-depth_m = 2.0
-"""
+ROWS = COLS = 12
 
 
 def scenario_text(phase: int) -> str:
     """The scenario with the shuttle starting ``phase`` points (of 12) round its loop."""
     loop = SHUTTLE[phase:] + SHUTTLE[:phase]
     cells = ", ".join(f"[{r}, {c}]" for r, c in loop)
-    return (GRID + f"\n[[moving]]\ncells = [{cells}]\nspeed_mps = {SHUTTLE_SPEED_MPS}\n"
-            f"\n[[fish]]\nid = 1\nstart = [{START[0]}, {START[1]}]\nheading_deg = 90.0\n"
-            "\n[sim]\nekf_origin_delay_s = 1.0\n")
+    moving = f"\n[[moving]]\ncells = [{cells}]\nspeed_mps = {SHUTTLE_SPEED_MPS}\n"
+    return scenario_toml(ROWS, COLS, [(1, START, 90.0)], moving)
 
 
 def fleet_text(base: int, listen: str) -> str:
-    return (f'fleet = "moving{base}"\n' + GRID + f'\n[zenoh]\nmode = "peer"\nlisten = ["{listen}"]\nconnect = []\n'
-            f'\n[[fish]]\nid = 1\nconnection = "tcp:127.0.0.1:{base}"\ngoal = [{GOAL[0]}, {GOAL[1]}]\n')
+    return fleet_toml(f"moving{base}", ROWS, COLS, [(1, GOAL)], base, listen)
 
 
 def run_once(out: Path, phase: int, speedup: float, timeout_s: float) -> dict:
@@ -62,29 +55,19 @@ def run_once(out: Path, phase: int, speedup: float, timeout_s: float) -> dict:
     (out / "scenario.toml").write_text(scenario_text(phase))
     base = free_base(2)
     (out / "fleet.toml").write_text(fleet_text(base, f"tcp/127.0.0.1:{free_port()}"))
-    py = sys.executable
-    children = []
     t0 = time.monotonic()
-    try:
-        sitl = Child("emulator", [py, "-m", "sitl", "--scenario", str(out / "scenario.toml"), "--speedup",
-                                  str(speedup), "--base-port", str(base), "--summary", str(out / "sitl-summary.json"),
-                                  "--log", str(out / "sitl-log.jsonl")], out / "sitl.log")
-        children.append(sitl)
-        sitl.wait_for("shoal-sitl ready", READY_TIMEOUT_S)
-        comp = Child("companion", [py, "-m", "companion", "--config", str(out / "fleet.toml")], out / "companion.log")
-        children.append(comp)
-        comp.wait_for("companion ready", READY_TIMEOUT_S)
+    with Launch() as procs:
+        procs.emulator(out / "scenario.toml", speedup=speedup, base_port=base, summary=out / "sitl-summary.json",
+                       truth_log=out / "sitl-log.jsonl", log_path=out / "sitl.log")
+        comp = procs.companion(out / "fleet.toml", log_path=out / "companion.log")
         try:
             comp.wait_for("fish 1: reached", timeout_s)
             reached = True
-        except RuntimeError:
+        except LaunchError:
             reached = False
-    finally:
-        for c in reversed(children):
-            c.stop()
     wall_s = time.monotonic() - t0
     truth = json.loads((out / "sitl-summary.json").read_text())
-    log = (out / "companion.log").read_text(encoding="utf-8", errors="replace")
+    log = comp.output()
     fish = truth["fish"]["1"]
     return {
         "phase_s": round(phase / SHUTTLE_SPEED_MPS, 1),  # the loop's points are a 1 m cell apart
@@ -114,7 +97,7 @@ def run_series(out: Path, runs: int, speedup: float, timeout_s: float, say=print
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m companion.bench_moving", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="shoal bench moving", description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=12, help="phases of the shuttle, evenly spread (default 12)")
     ap.add_argument("--speedup", type=float, default=4.0, help="emulator speedup (default 4)")
     ap.add_argument("--timeout", type=float, default=60.0, help="wall seconds per run to arrive (default 60)")
@@ -164,13 +147,13 @@ def run_moving(opts: BenchOptions, progress: Progress) -> BenchOutput:
             progress.step(n=1)
             table.rows.append([r["phase_s"], r["collisions"], "yes" if r["arrived"] else "NO", f"{r['distance_m']:.1f}",
                                r["replans"], r["stops"], "yes" if r["saw_it_move"] else "no"])
-    table.notes.append("python -m companion.bench_moving --runs 4; the straight route is 9 m; collisions from the "
+    table.notes.append("shoal bench moving --runs 4; the straight route is 9 m; collisions from the "
                        "emulator's summary.")
     return BenchOutput([table], [])
 
 
-register(Benchmark("moving", "one fish and a shuttle across its route, the shuttle's phases spread evenly",
-                   moving_work, run_moving))
+BENCHMARK = Benchmark("moving", "one fish and a shuttle across its route, the shuttle's phases spread evenly",
+                      moving_work, run_moving, main)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
-"""``shoal bench`` rows for the companion (SPEC section 8): obstacle -> new mission, and the 20-item upload.
+"""The ``replan`` benchmark: obstacle report -> new mission accepted, emulator and companion end to end.
 
-**Obstacle report -> new mission accepted.** Each episode starts the emulator
-(``python -m sitl`` at `SPEEDUP`) and the companion (``python -m companion``)
-as real processes on free loopback ports, on a 12 x 16 open water where an
+Each episode starts the emulator (``python -m sitl`` at `SPEEDUP`) and the
+companion (``python -m companion``) as real processes on free loopback ports
+(`companion.launch`), on a 12 x 16 open water where an
 uncharted wall (column 9, rows 0..7) stands across the fish's straight route
 from (2, 1) to (2, 14). The sonar finds the wall piece by piece, so one
 episode gives several replans. From the companion's own log (wall-clock
@@ -15,11 +15,6 @@ includes the replan debounce (``replan_debounce_s``, 0.1 s by default), the
 planning and the upload; it excludes the time an OBSTACLE_DISTANCE waits in
 the link's queue before the agent's next tick (up to ``TICK_S`` = 50 ms) and
 the mission start that follows the upload.
-
-**20-item mission upload**: `companion.mavlink.bench_upload` (clean loopback and
-30 % loss each way), its figures reported by `upload_targets`.
-
-Registered into ``shoal bench`` when `companion.bench` imports this module.
 """
 
 from __future__ import annotations
@@ -28,61 +23,21 @@ import datetime as _dt
 import json
 import re
 import statistics
-import sys
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.bench import SPEC_TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, register
-from companion.demo import READY_TIMEOUT_S, Child, free_port
-from companion.mavlink import bench_upload
+from companion.bench.core import TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, nearest_rank
+from companion.launch import Launch, LaunchError, fleet_toml, free_port, scenario_toml
 
 SPEEDUP = 8.0
 EPISODES, QUICK_EPISODES = 10, 3
 EPISODE_TIMEOUT_S = 60.0
 TARGET_P95_MS = 250.0
-GOAL = (2, 14)
-
-SCENARIO = """# written by companion.bench_replan
-[grid]
-rows = 12
-cols = 16
-cell_m = 1.0
-origin = [33.8103, -118.3939]
-depth_m = 2.0
-
-[[uncharted]]
-rects = [[0, 9, 7, 9]]
-
-[[fish]]
-id = 1
-start = [2, 1]
-heading_deg = 90.0
-
-[sim]
-ekf_origin_delay_s = 1.0
-"""
-
-FLEET = """# written by companion.bench_replan
-fleet = "bench-replan-{port}"
-[grid]
-rows = 12
-cols = 16
-cell_m = 1.0
-origin = [33.8103, -118.3939]
-depth_m = 2.0
-
-[zenoh]
-mode = "peer"
-listen = ["tcp/127.0.0.1:{zenoh_port}"]
-connect = []
-
-[[fish]]
-id = 1
-connection = "tcp:127.0.0.1:{port}"
-goal = [{goal_r}, {goal_c}]
-"""
+ROWS, COLS = 12, 16
+START, GOAL = (2, 1), (2, 14)
+# an uncharted wall across the straight route: column 9, rows 0..7
+SCENARIO = scenario_toml(ROWS, COLS, [(1, START, 90.0)], "\n[[uncharted]]\nrects = [[0, 9, 7, 9]]\n")
 
 _LINE = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) \w+ fish 1: (.*)$")
 
@@ -157,35 +112,19 @@ def run_episode(workdir: Path) -> Episode:
     port = free_port()
     scenario, fleet, summary = workdir / "scenario.toml", workdir / "fleet.toml", workdir / "summary.json"
     scenario.write_text(SCENARIO)
-    fleet.write_text(FLEET.format(port=port, zenoh_port=free_port(), goal_r=GOAL[0], goal_c=GOAL[1]))
-    py = sys.executable
-    children: list[Child] = []
-    try:
-        sitl = Child("emulator", [py, "-m", "sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP),
-                                  "--base-port", str(port), "--summary", str(summary)], workdir / "sitl.log")
-        children.append(sitl)
-        sitl.wait_for("shoal-sitl ready", READY_TIMEOUT_S)
-        comp = Child("companion", [py, "-m", "companion", "--config", str(fleet)], workdir / "companion.log")
-        children.append(comp)
-        comp.wait_for("companion ready", READY_TIMEOUT_S)
-        _wait_reached(comp, EPISODE_TIMEOUT_S)
-    finally:
-        for c in reversed(children):
-            c.stop()
-    lines = (workdir / "companion.log").read_text(encoding="utf-8", errors="replace").splitlines()
-    samples, unanswered = latencies(lines)
+    fleet.write_text(fleet_toml(f"bench-replan-{port}", ROWS, COLS, [(1, GOAL)], port,
+                                f"tcp/127.0.0.1:{free_port()}"))
+    with Launch() as procs:
+        procs.emulator(scenario, speedup=SPEEDUP, base_port=port, summary=summary, log_path=workdir / "sitl.log")
+        comp = procs.companion(fleet, log_path=workdir / "companion.log")
+        try:
+            comp.wait_for("fish 1: reached", EPISODE_TIMEOUT_S)
+        except LaunchError:
+            pass  # no error: the verdict is the emulator's summary
+    samples, unanswered = latencies(comp.lines)
     truth = json.loads(summary.read_text()) if summary.exists() else {"collisions": -1, "fish": {}}
     arrived = truth["fish"].get("1", {}).get("final_cell") == list(GOAL)
     return Episode(tuple(samples), unanswered, arrived, truth["collisions"])
-
-
-def _wait_reached(comp: Child, timeout_s: float) -> None:
-    """Poll the companion's log for the arrival line, with a deadline (no error: the verdict is the summary)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and comp.popen.poll() is None:
-        if "fish 1: reached" in comp.log_path.read_text(encoding="utf-8", errors="replace"):
-            return
-        time.sleep(0.1)
 
 
 def replan_work(opts: BenchOptions) -> int:
@@ -208,7 +147,7 @@ def run_replan(opts: BenchOptions, progress: Progress) -> BenchOutput:
         s = list(e.samples_ms)
         table.rows.append([i, len(s), f"{min(s):.0f}" if s else "—", f"{statistics.median(s):.0f}" if s else "—",
                            f"{max(s):.0f}" if s else "—", e.unanswered, "yes" if e.arrived else "NO", e.collisions])
-    p50, p95 = bench_upload.nearest_rank(samples, 50), bench_upload.nearest_rank(samples, 95)
+    p50, p95 = nearest_rank(samples, 50), nearest_rank(samples, 95)
     table.notes += [
         "Measured from the companion's log: the `sonar: obstacle cells added` line that triggered a replan to the "
         "`uploaded N items` line (MISSION_ACK) of that replan; includes the 0.1 s replan debounce, planning and "
@@ -218,34 +157,12 @@ def run_replan(opts: BenchOptions, progress: Progress) -> BenchOutput:
         f"p50 {p50:.0f} ms, p95 {p95:.0f} ms.",
     ]
     unanswered = sum(e.unanswered for e in episodes)
-    what, target = SPEC_TARGETS[7]
+    what, target = TARGETS[7]
     measured = (f"p50 {p50:.0f} ms, p95 {p95:.0f} ms ({len(samples)} replans, {len(episodes)} episodes; "
                 f"sonar log line -> upload accepted, incl. 0.1 s debounce)")
     passed = bool(samples) and p95 <= TARGET_P95_MS and unanswered == 0
     return BenchOutput([table], [Target(what, target, measured, passed)])
 
 
-def upload_work(opts: BenchOptions) -> int:
-    return 2
-
-
-def run_upload(opts: BenchOptions, progress: Progress) -> BenchOutput:
-    runs, loss_runs = (20, 2) if opts.quick else (50, 10)
-    progress.step("20-item upload: clean and 30 % loss", n=0)
-    clean, lossy = bench_upload.run_bench(runs, loss_runs)
-    progress.step(n=2)
-    table = Table("mission_upload", "20-item mission upload (loopback, emulator)",
-                  ["link", "items", "accepted", "median (ms)", "p95 (ms)", "max (ms)", "resends / upload"])
-    for s in (clean, lossy):
-        table.rows.append([s.scenario, s.items, f"{s.completed}/{s.runs}", f"{s.median_ms:.1f}", f"{s.p95_ms:.1f}",
-                           f"{s.max_ms:.1f}", f"{s.mean_resends:.1f}"])
-    table.notes.append("`UploadResult.elapsed_s`: MISSION_COUNT sent -> MISSION_ACK received; "
-                       "one untimed warm-up upload per series (companion.mavlink.bench_upload).")
-    targets = [Target(*row) for row in bench_upload.upload_targets(clean, lossy)]
-    return BenchOutput([table], targets)
-
-
-register(Benchmark("replan", "obstacle report -> new mission accepted: emulator + companion, uncharted wall",
-                   replan_work, run_replan))
-register(Benchmark("upload", "20-item mission upload on loopback, clean and under 30 % loss",
-                   upload_work, run_upload))
+BENCHMARK = Benchmark("replan", "obstacle report -> new mission accepted: emulator + companion, uncharted wall",
+                      replan_work, run_replan)

@@ -1,4 +1,4 @@
-"""Mission upload benchmark (SPEC section 8: 20-item upload <= 100 ms on loopback, completes under 30 % loss).
+"""The ``upload`` benchmark: a 20-item mission upload on loopback, clean and under 30 % loss each way.
 
 Starts the emulator (``python -m sitl``) on a free loopback port, once with a
 clean link (``config/scenarios/open10.toml``) and once with a link losing 30 %
@@ -8,9 +8,10 @@ of the messages each way (``tests/data/link_loss30.toml``), connects a
 The upload time is `UploadResult.elapsed_s`: from MISSION_COUNT sent to
 MISSION_ACK received, on the caller's thread.
 
-Run it with ``python -m companion.mavlink.bench_upload [--runs 50 --loss-runs 10 --json]``,
-or against a running vehicle with ``--connect tcp:HOST:PORT``.
-`upload_targets` gives the lines of SPEC section 8 for ``shoal bench``.
+Run it with ``shoal bench upload [--runs 50 --loss-runs 10 --json]`` (or
+``python -m companion.bench.upload``), or against a running vehicle with
+``--connect tcp:HOST:PORT``. The target: <= 100 ms on loopback, and every
+upload completes under 30 % loss (`upload_targets`).
 """
 
 from __future__ import annotations
@@ -19,17 +20,15 @@ import argparse
 import contextlib
 import json
 import logging
-import math
-import socket
 import statistics
-import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from companion.bench.core import TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, nearest_rank
 from companion.grid import GridSpec
+from companion.launch import Launch, free_port
 from companion.mavlink.link import VehicleLink
 from companion.mavlink.mission import MissionItem, waypoint_items
 
@@ -41,7 +40,6 @@ LOSSY_SCENARIO = ROOT / "tests" / "data" / "link_loss30.toml"
 GRID = GridSpec(rows=10, cols=10, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
 WAYPOINTS = 20
 TARGET_MS = 100.0
-EMULATOR_READY_S = 60.0
 POSITION_TIMEOUT_S = 60.0
 UPLOAD_TIMEOUT_S = 60.0
 
@@ -64,16 +62,6 @@ class UploadStats:
             f"{self.completed}/{self.runs} accepted, median {self.median_ms:.1f} ms, "
             f"p95 {self.p95_ms:.1f} ms, max {self.max_ms:.1f} ms, {self.mean_resends:.1f} resends/upload"
         )
-
-
-def nearest_rank(values: list[float], q: float) -> float:
-    """The q-th percentile by nearest rank (q in 0..100); nan for no values. Shared by the benchmarks.
-
-    >>> nearest_rank(list(range(1, 101)), 95), nearest_rank([3.0, 1.0, 2.0], 50)
-    (95, 2.0)
-    """
-    ordered = sorted(values)
-    return ordered[max(0, math.ceil(q * len(ordered) / 100) - 1)] if ordered else float("nan")
 
 
 def bench_items(home: tuple[float, float]) -> list[MissionItem]:
@@ -100,30 +88,10 @@ def measure(connection: str, runs: int, scenario: str = "") -> UploadStats:
 @contextlib.contextmanager
 def emulator(scenario: Path) -> Iterator[str]:
     """Run ``python -m sitl`` for ``scenario`` on a free port; yield fish 1's connection string."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    args = [sys.executable, "-m", "sitl", "--scenario", str(scenario), "--base-port", str(port)]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    ready = threading.Event()
-
-    def watch() -> None:
-        for line in proc.stdout:
-            if "shoal-sitl ready" in line:
-                ready.set()
-
-    threading.Thread(target=watch, daemon=True).start()
-    try:
-        if not ready.wait(EMULATOR_READY_S):
-            raise RuntimeError(f"emulator for {scenario} not ready within {EMULATOR_READY_S} s (exit {proc.poll()})")
+    port = free_port()
+    with Launch(cwd=ROOT) as procs:
+        procs.emulator(scenario, base_port=port)
         yield f"tcp:127.0.0.1:{port}"
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 def run_bench(runs: int = 50, loss_runs: int = 10) -> tuple[UploadStats, UploadStats]:
@@ -135,16 +103,17 @@ def run_bench(runs: int = 50, loss_runs: int = 10) -> tuple[UploadStats, UploadS
     return clean, lossy
 
 
-def upload_targets(clean: UploadStats, lossy: UploadStats) -> list[tuple[str, str, str, bool]]:
-    """SPEC section 8's row: (what, target, measured, passed), as ``shoal bench`` reports targets."""
+def upload_targets(clean: UploadStats, lossy: UploadStats) -> list[Target]:
+    """The upload row of the targets, as ``shoal bench`` reports it."""
     measured = f"median {clean.median_ms:.1f} ms, p95 {clean.p95_ms:.1f} ms ({clean.runs} runs, {clean.items} items); " \
                f"30 % loss: {lossy.completed}/{lossy.runs} accepted, median {lossy.median_ms / 1000:.1f} s"  # fmt: skip
     passed = clean.completed == clean.runs and clean.median_ms <= TARGET_MS and lossy.completed == lossy.runs
-    return [("20-item mission upload", "<= 100 ms on loopback; completes under 30 % loss", measured, passed)]
+    what, target = TARGETS[8]
+    return [Target(what, target, measured, passed)]
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m companion.mavlink.bench_upload", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="shoal bench upload", description=__doc__.split("\n")[0])
     p.add_argument("--runs", type=int, default=50, help="timed uploads on the clean link (default 50)")
     p.add_argument("--loss-runs", type=int, default=10, help="uploads under 30 %% loss (default 10)")
     p.add_argument("--connect", help="measure against this connection instead of starting the emulator")
@@ -161,9 +130,33 @@ def main(argv: list[str] | None = None) -> int:
         for s in series:
             print(f"{s.scenario}: {s.items} items, {s.describe()}")
         if len(series) == 2:
-            for what, target, measured, passed in upload_targets(*series):
-                print(f"{what} (target {target}): {'PASS' if passed else 'MISS'}")
+            for t in upload_targets(*series):
+                print(f"{t.what} (target {t.target}): {'PASS' if t.passed else 'MISS'}")
     return 0 if all(s.completed == s.runs for s in series) else 1
+
+
+
+def upload_work(opts: BenchOptions) -> int:
+    return 2
+
+
+def run_upload(opts: BenchOptions, progress: Progress) -> BenchOutput:
+    runs, loss_runs = (20, 2) if opts.quick else (50, 10)
+    progress.step("20-item upload: clean and 30 % loss", n=0)
+    clean, lossy = run_bench(runs, loss_runs)
+    progress.step(n=2)
+    table = Table("mission_upload", "20-item mission upload (loopback, emulator)",
+                  ["link", "items", "accepted", "median (ms)", "p95 (ms)", "max (ms)", "resends / upload"])
+    for s in (clean, lossy):
+        table.rows.append([s.scenario, s.items, f"{s.completed}/{s.runs}", f"{s.median_ms:.1f}", f"{s.p95_ms:.1f}",
+                           f"{s.max_ms:.1f}", f"{s.mean_resends:.1f}"])
+    table.notes.append("`UploadResult.elapsed_s`: MISSION_COUNT sent -> MISSION_ACK received; "
+                       "one untimed warm-up upload per series (companion.bench.upload).")
+    return BenchOutput([table], upload_targets(clean, lossy))
+
+
+BENCHMARK = Benchmark("upload", "20-item mission upload on loopback, clean and under 30 % loss",
+                      upload_work, run_upload, main)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
-"""``shoal bench``: the planner against the exact optimum and the paper, and the SPEC section 8 targets.
+"""The ``planner`` benchmark: adaptive and basic ACO against the exact optimum (A*) and the paper's Table 1.
 
-What is measured (planner suite, the only one so far):
+What is measured:
 
 * maps: seeded random ``n x n`` grids (`companion.grid.random_grid`), start at
   the north-west corner and goal at the south-east corner, each with the
@@ -18,168 +18,24 @@ What is measured (planner suite, the only one so far):
   also on ``config/maps/paper30.map`` (over seeds) when that file exists.
 * the heuristics (``progress``, ``goal``, ``euclid``, ``paper``) on 30 x 30 20 % and
   100 x 100 25 %, so the README can justify the default.
-
-Adding a benchmark (mission upload latency, obstacle -> new mission latency, the
-16-fish fleet): write a function ``run(opts, progress) -> BenchOutput`` and a
-``work(opts) -> int`` (how many progress units it will report), and call
-``register(Benchmark(name, describe, work, run))`` below the planner suite. Its
-tables are written to the Markdown and CSV like the planner's, and its
-`Target` results replace the "not measured" rows of the targets table (matched
-by ``Target.what``).
 """
 
 from __future__ import annotations
 
-import argparse
-import csv
-import datetime as _dt
 import math
-import os
-import platform
-import sys
-import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from companion.bench.core import TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target
 from companion.config import PlannerConfig
 from companion.grid import MapFormatError, load_map, random_grid
 from companion.planner import plan_path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER_MAP = ROOT / "config" / "maps" / "paper30.map"
-
-# --------------------------------------------------------------------------
-# Tables, targets, the registry of benchmarks
-# --------------------------------------------------------------------------
-
-
-@dataclass
-class Table:
-    """One result table: written as a Markdown section and as ``<name>.csv``."""
-
-    name: str
-    title: str
-    columns: list[str]
-    rows: list[list] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-
-    def markdown(self) -> str:
-        """The table as GitHub Markdown.
-
-        >>> print(Table("t", "T", ["a", "b"], [[1, "x"]]).markdown())
-        ### T
-        <BLANKLINE>
-        | a | b |
-        | --- | --- |
-        | 1 | x |
-        """
-        lines = [f"### {self.title}", "", "| " + " | ".join(self.columns) + " |",
-                 "| " + " | ".join("---" for _ in self.columns) + " |"]
-        lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in self.rows]
-        if self.notes:
-            lines += [""] + [f"- {n}" for n in self.notes]
-        return "\n".join(lines)
-
-    def write_csv(self, directory: Path) -> Path:
-        path = directory / f"{self.name}.csv"
-        with path.open("w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(self.columns)
-            w.writerows(self.rows)
-        return path
-
-
-@dataclass(frozen=True)
-class Target:
-    """One row of SPEC section 8: what, the target, the measured figure and whether it was met."""
-
-    what: str
-    target: str
-    measured: str
-    passed: bool | None  # None: not measured
-
-
-@dataclass
-class BenchOutput:
-    tables: list[Table] = field(default_factory=list)
-    targets: list[Target] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class BenchOptions:
-    quick: bool = False
-    trials: int = 100
-    seed: int = 0
-
-
-@dataclass(frozen=True)
-class Benchmark:
-    name: str
-    describe: str
-    work: Callable[[BenchOptions], int]
-    run: Callable[[BenchOptions, "Progress"], BenchOutput]
-
-
-BENCHMARKS: dict[str, Benchmark] = {}
-
-
-def register(bench: Benchmark) -> Benchmark:
-    """Add a benchmark to ``shoal bench`` (run in registration order)."""
-    BENCHMARKS[bench.name] = bench
-    return bench
-
-
-# SPEC section 8, in its order; a benchmark's Target with the same ``what`` fills the row.
-SPEC_TARGETS = [
-    ("paper setting 30 x 30 20 %: median planning time (warm)", "<= 15 ms"),
-    ("paper setting: mean grid length / optimal", "<= 1.005"),
-    ("paper setting: success", "100 %"),
-    ("100 x 100 25 %: median planning time (warm)", "<= 150 ms"),
-    ("100 x 100 25 %: success", ">= 99 %"),
-    ("100 x 100 25 %: mean grid length / optimal", "<= 1.02"),
-    ("adaptive vs basic: mean length", "adaptive <= basic"),
-    ("obstacle report -> new mission accepted", "p95 <= 250 ms on loopback"),
-    ("20-item mission upload", "<= 100 ms on loopback; completes under 30 % loss"),
-    ("fleet: 16 fish on 64 x 64", "zero collisions, all arrive"),
-]
-
-
-class Progress:
-    """A text progress bar on stderr, redrawn in place with ``\\r``."""
-
-    WIDTH = 30
-
-    def __init__(self, total: int, stream=None):
-        self.total = max(total, 1)
-        self.done = 0
-        self.stream = stream if stream is not None else sys.stderr
-        self.label = ""
-        self.t0 = time.monotonic()
-
-    def step(self, label: str | None = None, n: int = 1) -> None:
-        self.done = min(self.done + n, self.total)
-        if label is not None:
-            self.label = label
-        self.draw()
-
-    def draw(self) -> None:
-        filled = round(self.WIDTH * self.done / self.total)
-        bar = "#" * filled + "-" * (self.WIDTH - filled)
-        elapsed = time.monotonic() - self.t0
-        self.stream.write(f"\r[{bar}] {self.done}/{self.total} {elapsed:5.0f} s  {self.label:<40.40}")
-        self.stream.flush()
-
-    def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
-
-
-# --------------------------------------------------------------------------
-# Planner suite: maps, runs, statistics
-# --------------------------------------------------------------------------
 
 PAPER_TABLE1 = {  # Cai & Deng, Table 1: path length and MATLAB time in two maps
     "adaptive": ("43.35 / 43.01", "65 s / 64 s"),
@@ -443,7 +299,7 @@ def heuristic_table(plan: PlannerPlan, h_runs) -> Table:
                            _pct(s.success), _fmt(s.mean_ratio, 4), f"{_fmt(s.median_ms)} ms",
                            f"{_fmt(s.p95_ms)} ms", _fmt(s.median_cycles, 0)])
     t.notes.append("progress: 1 / (1 + l_ij + d(j) - d(i)) with d the obstacle-aware distance to the goal; "
-                   "goal: 1 / (d(j) + 1) (SPEC's suggestion); euclid: 1 / (straight-line distance + 1); "
+                   "goal: 1 / (d(j) + 1) (what grid-ACO planners commonly use); euclid: 1 / (straight-line distance + 1); "
                    "paper: the literal 1 / d_ij of adjacent cells. The same first maps of each setting.")
     return t
 
@@ -451,12 +307,12 @@ def heuristic_table(plan: PlannerPlan, h_runs) -> Table:
 def planner_targets(runs, paper: Setting, big: Setting, classic) -> list[Target]:
     sp, sb = Stats.of(runs[paper, "adaptive"]), Stats.of(runs[big, "adaptive"])
     out = [
-        Target(SPEC_TARGETS[0][0], SPEC_TARGETS[0][1], f"{sp.median_ms:.1f} ms", sp.median_ms <= 15.0),
-        Target(SPEC_TARGETS[1][0], SPEC_TARGETS[1][1], f"{sp.mean_ratio:.4f}", sp.mean_ratio <= 1.005),
-        Target(SPEC_TARGETS[2][0], SPEC_TARGETS[2][1], _pct(sp.success), sp.success >= 1.0),
-        Target(SPEC_TARGETS[3][0], SPEC_TARGETS[3][1], f"{sb.median_ms:.1f} ms", sb.median_ms <= 150.0),
-        Target(SPEC_TARGETS[4][0], SPEC_TARGETS[4][1], _pct(sb.success), sb.success >= 0.99),
-        Target(SPEC_TARGETS[5][0], SPEC_TARGETS[5][1], f"{sb.mean_ratio:.4f}", sb.mean_ratio <= 1.02),
+        Target(TARGETS[0][0], TARGETS[0][1], f"{sp.median_ms:.1f} ms", sp.median_ms <= 15.0),
+        Target(TARGETS[1][0], TARGETS[1][1], f"{sp.mean_ratio:.4f}", sp.mean_ratio <= 1.005),
+        Target(TARGETS[2][0], TARGETS[2][1], _pct(sp.success), sp.success >= 1.0),
+        Target(TARGETS[3][0], TARGETS[3][1], f"{sb.median_ms:.1f} ms", sb.median_ms <= 150.0),
+        Target(TARGETS[4][0], TARGETS[4][1], _pct(sb.success), sb.success >= 0.99),
+        Target(TARGETS[5][0], TARGETS[5][1], f"{sb.mean_ratio:.4f}", sb.mean_ratio <= 1.02),
     ]
     pairs = [(setting.label, runs[setting, "adaptive"], runs[setting, "basic"]) for setting in (paper, big)]
     pairs += [(f"{paper.label} eta {h}", classic[h, "adaptive"], classic[h, "basic"]) for h in TABLE1_HEURISTICS]
@@ -465,126 +321,9 @@ def planner_targets(runs, paper: Setting, big: Setting, classic) -> list[Target]
         a, b, n = paired_mean_lengths(ra, rb)
         parts.append(f"{label}: {a:.3f} vs {b:.3f} ({n} maps)")
         ok = ok and n > 0 and a <= b + 1e-9
-    out.append(Target(SPEC_TARGETS[6][0], SPEC_TARGETS[6][1], "; ".join(parts), ok))
+    out.append(Target(TARGETS[6][0], TARGETS[6][1], "; ".join(parts), ok))
     return out
 
 
-register(Benchmark("planner", "adaptive vs basic ACO vs A* on seeded random maps; the paper's Table 1",
-                   planner_work, run_planner))
-
-# --------------------------------------------------------------------------
-# Further benchmarks (companion engineer): mission upload latency, obstacle ->
-# new-mission latency, the 16-fish fleet. register(Benchmark(...)) here; see
-# the module docstring.
-# --------------------------------------------------------------------------
-
-import companion.bench_replan  # noqa: E402,F401  registers "replan" and "upload" (it imports register from here)
-import companion.bench_fleet  # noqa: E402,F401  registers "fleet"
-import companion.bench_moving  # noqa: E402,F401  registers "moving"
-
-
-# --------------------------------------------------------------------------
-# Report
-# --------------------------------------------------------------------------
-
-
-def machine_info() -> dict[str, str]:
-    import numba
-
-    return {
-        "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "cpu count": str(os.cpu_count()),
-        "cpu": platform.processor() or platform.machine(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "load average at start (1/5/15 min)": " / ".join(f"{v:.2f}" for v in _load_average()),
-    }
-
-
-def _load_average() -> tuple[float, float, float]:
-    """The 1/5/15-minute load average (other work on a shared machine skews the times)."""
-    return os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
-
-
-def targets_table(measured: list[Target]) -> Table:
-    by_what = {t.what: t for t in measured}
-    t = Table("targets", "Targets (SPEC section 8)", ["what", "target", "measured", "result"])
-    rows = [by_what.get(w, Target(w, target, "not measured (no benchmark registered yet)", None))
-            for w, target in SPEC_TARGETS]
-    rows += [m for m in measured if m.what not in {w for w, _ in SPEC_TARGETS}]
-    for r in rows:
-        t.rows.append([r.what, r.target, r.measured, {True: "PASS", False: "MISS", None: "—"}[r.passed]])
-    return t
-
-
-def render_markdown(command: str, info: dict[str, str], opts: BenchOptions, tables: list[Table],
-                    seconds: float) -> str:
-    cfg = PlannerConfig()
-    lines = ["## Benchmark", "", f"Command: `{command}` ({seconds:.0f} s)", "",
-             "Machine: " + "; ".join(f"{k} {v}" for k, v in info.items()) + ".", "",
-             f"Planner parameters: ants {cfg.ants}, cycles {cfg.iterations}, alpha {cfg.alpha}, beta {cfg.beta}, "
-             f"rho_0 {cfg.rho}, rho_min {cfg.rho_min}, stall {cfg.stall}, heuristic {cfg.heuristic}, "
-             f"{cfg.connectivity}-connected; trials {opts.trials}{' (quick)' if opts.quick else ''}, "
-             f"seed {opts.seed}. Times are medians unless marked p95.", ""]
-    for t in tables:
-        lines += [t.markdown(), ""]
-    return "\n".join(lines)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="shoal bench", description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="fewer trials, no 200 x 200 (under a minute)")
-    p.add_argument("--out", default="bench-out", help="directory for bench.md and the CSV files (default %(default)s)")
-    p.add_argument("--trials", type=int, default=None, help="maps per setting (default 100, quick 10)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the maps and the colonies (default 0)")
-    p.add_argument("--only", nargs="*", metavar="NAME",
-                   help=f"run only these benchmarks ({', '.join(BENCHMARKS)})")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
-    trials = args.trials if args.trials is not None else (10 if args.quick else 100)
-    if trials < 1:
-        print(f"shoal bench: --trials must be >= 1, not {trials}", file=sys.stderr)
-        return 2
-    unknown = [n for n in args.only or [] if n not in BENCHMARKS]
-    if unknown:
-        print(f"shoal bench: --only {unknown[0]!r}: no such benchmark (have {', '.join(BENCHMARKS)})",
-              file=sys.stderr)
-        return 2
-    opts = BenchOptions(quick=args.quick, trials=trials, seed=args.seed)
-    chosen = [BENCHMARKS[n] for n in (args.only or BENCHMARKS)]
-    info = machine_info()
-    t0 = time.monotonic()
-    progress = Progress(sum(b.work(opts) for b in chosen))
-    outputs = []
-    for b in chosen:
-        outputs.append(b.run(opts, progress))
-    progress.close()
-    tables = [targets_table([t for o in outputs for t in o.targets])] + [t for o in outputs for t in o.tables]
-    command = "shoal bench " + " ".join(argv) if argv else "shoal bench"
-    info["load average at end"] = " / ".join(f"{v:.2f}" for v in _load_average())
-    text = render_markdown(command.strip(), info, opts, tables, time.monotonic() - t0)
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "bench.md").write_text(text + "\n")
-        for t in tables:
-            t.write_csv(out)
-    except OSError as exc:
-        print(f"shoal bench: --out {out}: cannot write ({exc.strerror or exc})", file=sys.stderr)
-        return 2
-    print(text)
-    return 0
-
-
-if __name__ == "__main__":
-    # run the imported module's main, not this copy's: `companion.bench_replan` registers its
-    # benchmarks into `companion.bench`, which `python -m` would otherwise load a second time
-    from companion import bench as _bench
-
-    sys.exit(_bench.main())
+BENCHMARK = Benchmark("planner", "adaptive vs basic ACO vs A* on seeded random maps; the paper's Table 1",
+                      planner_work, run_planner)
