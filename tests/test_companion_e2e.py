@@ -2,83 +2,22 @@
 
 Each test writes a scenario and a fleet config into ``tmp_path`` with ephemeral
 ports (the emulator's ``--base-port``, the companion's Zenoh listen endpoint),
-follows the companion's log lines, then stops the emulator and judges by its
-``--summary`` (ground truth), not by what the companion believes.
+runs them with `e2e.run_pair`, follows the companion's output lines, then stops
+the emulator and judges by its ``--summary`` (ground truth), not by what the
+companion believes.
 """
 
 from __future__ import annotations
 
 import json
-from contextlib import contextmanager
-from pathlib import Path
 
 import pytest
+from e2e import MAPS, ground_truth, run_pair
+from e2e import pair_fleet_toml as fleet_toml
 
-from procs import ROOT, Proc, free_port, free_port_base, python_module
+from companion.launch import scenario_toml
 
 pytestmark = pytest.mark.slow
-
-SPEEDUP = 8
-READY_S = 60.0
-MAPS = ROOT / "config" / "maps"
-
-GRID = """
-[grid]
-rows = {rows}
-cols = {cols}
-cell_m = 1.0
-origin = [33.8103, -118.3939]
-depth_m = 2.0
-"""
-
-
-def fleet_toml(rows: int, cols: int, fish: list[tuple[int, tuple[int, int]]], base_port: int,
-               chart: Path | None = None) -> str:
-    """A fleet config for fish ``(id, goal)`` served by an emulator on ``base_port``."""
-    text = f'fleet = "e2e{base_port}"\n' + GRID.format(rows=rows, cols=cols)
-    if chart is not None:
-        text += f'chart = "{chart}"\n'
-    text += f'\n[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:{free_port()}"]\nconnect = []\n'
-    for fid, goal in fish:
-        port = base_port + 10 * (fid - 1)
-        text += f'\n[[fish]]\nid = {fid}\nconnection = "tcp:127.0.0.1:{port}"\ngoal = [{goal[0]}, {goal[1]}]\n'
-    return text
-
-
-def scenario_toml(rows: int, cols: int, fish: list[tuple[int, tuple[int, int], float]], extra: str = "") -> str:
-    """A scenario with fish ``(id, start, heading_deg)``, a 1 s EKF delay and ``extra`` tables."""
-    text = GRID.format(rows=rows, cols=cols) + extra
-    for fid, start, heading in fish:
-        text += f"\n[[fish]]\nid = {fid}\nstart = [{start[0]}, {start[1]}]\nheading_deg = {heading}\n"
-    return text + "\n[sim]\nekf_origin_delay_s = 1.0\n"
-
-
-@contextmanager
-def run_pair(tmp_path: Path, scenario: str, fleet_of_port, speedup: float = SPEEDUP):
-    """Start the emulator, then the companion; yield (companion Proc, summary path); always stop both."""
-    base = free_port_base(3)
-    (tmp_path / "scenario.toml").write_text(scenario)
-    (tmp_path / "fleet.toml").write_text(fleet_of_port(base))
-    summary = tmp_path / "summary.json"
-    sitl = Proc(python_module("sitl", "--scenario", str(tmp_path / "scenario.toml"), "--speedup", str(speedup),
-                              "--base-port", str(base), "--summary", str(summary)), name="sitl")
-    comp = None
-    try:
-        sitl.wait_for("shoal-sitl ready", READY_S)
-        comp = Proc(python_module("companion", "--config", str(tmp_path / "fleet.toml")), name="companion")
-        comp.wait_for("companion ready", READY_S)
-        yield comp, summary, sitl
-    finally:
-        if comp is not None:
-            comp.stop()
-        sitl.stop()
-
-
-def ground_truth(comp: Proc, sitl: Proc, summary: Path) -> dict:
-    """Stop the companion, then the emulator (it writes the summary on the way out), and read it."""
-    assert comp.stop() == 0, comp.output()
-    assert sitl.stop() == 0, sitl.output()
-    return json.loads(summary.read_text())
 
 
 def test_one_fish_crosses_the_paper_map(tmp_path):

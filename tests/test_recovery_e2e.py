@@ -1,11 +1,11 @@
-"""Recovery end to end (issue #7 items 3 and 5): a vehicle link that goes silent, a companion peer that dies.
+"""Recovery end to end: a vehicle link that goes silent, a companion peer that dies.
 
-Both tests reuse `test_fleet_e2e.FleetRun`: the emulator with ``--summary`` on
+The tests run on `e2e.FleetRun`: the emulator with ``--summary`` on
 ephemeral ports, real companion processes, and a test-owned Zenoh session
 recording every sample under ``shoal/<fleet>/**``. The verdicts come from the
 recorded samples, the companions' log lines and the emulator's summary (final
 cells == goals, 0 collisions), plus the margin-0 vertex/swap check of
-`test_fleet_e2e.independent_conflicts` over every plan published.
+`e2e.independent_conflicts` over every plan published.
 
 * Lost link: fish 2's emulator goes silent for ``SILENT_SIM_S`` sim seconds
   (``[link] silent``) while it swims; its companion must report ``lost``, then
@@ -28,9 +28,9 @@ import time
 
 import numpy as np
 import pytest
+from e2e import FleetRun, chart_scenario_toml, pair_conflicts
 
-from procs import Proc, python_module
-from test_fleet_e2e import READY_S, FleetRun, _pair_conflicts, scenario_toml
+from companion.launch import Child
 
 pytestmark = pytest.mark.slow
 
@@ -64,7 +64,7 @@ def samples_of(run: FleetRun, fish: int, topic: str) -> list[tuple[int, dict]]:
 
 def test_lost_link_is_reported_recovered_and_the_other_fish_keeps_going(tmp_path):
     scenario = tmp_path / "scenario.toml"
-    scenario.write_text(scenario_toml(OPEN_ROWS, OPEN_COLS, [(f, s, h) for f, s, h, _ in CROSSING_FISH])
+    scenario.write_text(chart_scenario_toml(OPEN_ROWS, OPEN_COLS, [(f, s, h) for f, s, h, _ in CROSSING_FISH])
                         + f"\n[link]\nsilent = [[2, {SILENT_T1_S}, {SILENT_T2_S}]]\n")
     chart = np.zeros((OPEN_ROWS, OPEN_COLS), bool)
     with FleetRun(tmp_path, OPEN_ROWS, OPEN_COLS, chart, CROSSING_FISH, scenario=scenario) as run:
@@ -101,7 +101,7 @@ def test_lost_link_is_reported_recovered_and_the_other_fish_keeps_going(tmp_path
     # whatever fish 1 planned while fish 2 was silent respects fish 2's last plan (margin 0)
     last2 = before[-1]
     for p1 in [d for i, d in samples_of(run, 1, "plan") if i_lost < i < i_back]:
-        assert _pair_conflicts(p1, last2, (p1["stamp"], float("inf"))) == [], (p1, last2)
+        assert pair_conflicts(p1, last2, (p1["stamp"], float("inf"))) == [], (p1, last2)
 
 
 def test_killed_peer_restarts_and_rejoins_the_fleet(tmp_path):
@@ -147,13 +147,9 @@ def kill_fish_3(run: FleetRun) -> None:
     assert victim.popen.wait(10) == -signal.SIGKILL
 
 
-def restart_fish_3(run: FleetRun) -> Proc:
+def restart_fish_3(run: FleetRun) -> Child:
     """The same command line again; it replaces the killed one in ``run.companions`` (stopped at exit)."""
-    args = python_module("companion", "--config", str(run.configs[2]), "--fish", "3")
-    again = run.stack.enter_context(Proc(args, name="companion[3] again"))
-    run.companions[2] = again
-    again.wait_for("companion ready", READY_S)
-    return again
+    return run.restart_companion(2, "companion[3] again")
 
 
 def test_fish_that_arrived_while_its_companion_was_down_is_reached_after_restart(tmp_path):
@@ -164,7 +160,7 @@ def test_fish_that_arrived_while_its_companion_was_down_is_reached_after_restart
         truth = tmp_path / "truth.jsonl"
         deadline = time.monotonic() + 30.0
         while '"mission_complete","fish":3' not in truth.read_text().replace(" ", ""):
-            if time.monotonic() > deadline:  # pytest.fail, not assert: the xfail covers AssertionError only
+            if time.monotonic() > deadline:  # a failed precondition, not the behaviour under test
                 pytest.fail("precondition: fish 3 did not complete its mission with its companion down")
             time.sleep(0.2)  # polling a file the emulator appends to, with a deadline
         again = restart_fish_3(run)
