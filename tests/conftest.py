@@ -1,5 +1,5 @@
 import sys
 from pathlib import Path
 
-# tests/procs.py is a helper module next to the tests
+# the tests' helper modules (procs.py, e2e.py) sit next to them
 sys.path.insert(0, str(Path(__file__).parent))
