@@ -141,6 +141,9 @@ def validate_plan(d: dict) -> dict:
             raise PayloadError(f"{s}: waypoints[{i}] needs lat, lon, depth, row, col")
     _need(d, "length_m", (int, float), s)
     _need(d, "planner", dict, s)
+    replans = d.get("replans", 0)  # optional: the fish's replans so far
+    if not isinstance(replans, int) or isinstance(replans, bool):
+        raise PayloadError(f"{s}: replans must be an integer, got {replans!r:.60}")
     known = d.get("planned_round")  # optional: the plans (fish id -> seq) this route keeps clear of
     if known is not None and not (isinstance(known, dict) and all(
             isinstance(v, int) and not isinstance(v, bool) for v in known.values())):
@@ -211,7 +214,7 @@ class Plan:
             start=tuple(d["start"]), goal=tuple(d["goal"]), cells=tuple(tuple(c) for c in d["cells"]),
             times=tuple(float(t) for t in d["times"]),
             waypoints=tuple(Waypoint(w["lat"], w["lon"], w["depth"], w["row"], w["col"]) for w in d["waypoints"]),
-            length_m=float(d["length_m"]), planner=dict(d["planner"]), replans=int(d.get("replans", 0)),
+            length_m=float(d["length_m"]), planner=dict(d["planner"]), replans=d.get("replans", 0),
             planned_round=None if d.get("planned_round") is None else dict(d["planned_round"]))
 
 

@@ -1,6 +1,6 @@
 """``shoal plan``: plan one path on a map file and print it (JSON or a short summary).
 
-Exit codes (SPEC section 3): 0 a path was found, 1 no path, 2 bad input. Bad
+Exit codes: 0 a path was found, 1 no path, 2 bad input. Bad
 input is reported as one line on stderr that names the file, field or value
 (a malformed map, a start or goal that is blocked or off the grid, a cell that
 is not ``R,C``); never a traceback.

@@ -43,6 +43,15 @@ def test_valid_plan_passes_and_unknown_fields_are_ignored():
     assert validate_plan(d) is d
 
 
+def test_a_plan_value_is_its_payload_and_back():
+    d = good_plan(replans=4, planned_round={"1": 9})
+    plan = busmod.Plan.from_payload(validate_plan(d))
+    assert (plan.fish, plan.seq, plan.cells, plan.times) == (2, 3, ((0, 0), (0, 1), (0, 2)), (100.0, 101.25, 102.5))
+    assert plan.waypoints[1] == busmod.Waypoint(1.0, 2.1, 2.0, 0, 2) and plan.moving
+    assert plan.payload() == d
+    assert "planned_round" not in busmod.Plan.from_payload(good_plan()).payload()  # not known: not sent
+
+
 @pytest.mark.parametrize("field, value, words", [
     ("seq", -1, "seq"),
     ("seq", "3", "'seq'"),
@@ -57,6 +66,7 @@ def test_valid_plan_passes_and_unknown_fields_are_ignored():
     ("planner", [], "'planner'"),
     ("planned_round", [3], "planned_round"),
     ("planned_round", {"3": "17"}, "planned_round"),
+    ("replans", "many", "replans"),
 ])
 def test_validate_plan_errors_name_the_field(field, value, words):
     with pytest.raises(PayloadError) as exc:

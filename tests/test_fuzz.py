@@ -1,4 +1,4 @@
-"""Issue #7 item 1: bad MAVLink input, to the emulator and to the companion's link.
+"""Bad MAVLink input, to the emulator and to the companion's link.
 
 One seeded corpus of `FRAMES` frames mixes random bytes, truncated and
 bit-flipped valid frames, and valid frames with nonsense fields (NaN floats,
@@ -472,6 +472,6 @@ def test_close_after_the_vehicle_went_away_does_not_raise():
         lk.wait_heartbeat(5.0)
     finally:
         fake.close()  # listener and client gone: pymavlink's reconnection fails and leaves no socket
-    until(lambda: lk._conn.port is None, timeout_s=10.0, what="pymavlink without a socket")
+    until(lambda: lk._conn._conn.port is None, timeout_s=10.0, what="pymavlink without a socket")
     lk.close()
     lk.close()  # idempotent

@@ -16,7 +16,7 @@ Notation of the paper (symbols as printed):
 * adaptive part: the best-so-far solution is kept and reinforced every cycle
   (an elitist deposit Q / L_best on its edges); when the best has not improved
   for ``stall`` cycles, ``rho <- max(0.95 rho, rho_min)``. The printed formula
-  (4) is garbled ("on a barrier"); this is the rule of SPEC section 1. Basic
+  (4) is garbled ("on a barrier"); this reading of it is the rule. Basic
   ACO is this same code with the adaptive rule off (constant rho, no elitist
   deposit); both return the best solution found.
 
@@ -252,10 +252,10 @@ def colony(
 def heuristic_arrays(heuristic: str, blocked: np.ndarray, goal, dist_to_goal, move_arr, beta: float):
     """eta_ij^beta for every directed edge (i, k-th move), as an (n_cells, n_moves) array.
 
-    * ``"goal"`` (SPEC section 1's suggested default): ``eta_ij = 1 / (d(j, goal) + 1)``, with d the
+    * ``"goal"`` (what grid-ACO planners commonly use): ``eta_ij = 1 / (d(j, goal) + 1)``, with d the
       obstacle-aware shortest distance from j to the goal (`astar.cost_to_go`);
       cells that cannot reach the goal get eta = 0 and are never entered.
-    * ``"progress"`` (shoal's default, measured in `companion.bench`): ``eta_ij = 1 / (1 + l_ij + d(j, goal) - d(i, goal))``,
+    * ``"progress"`` (shoal's default, measured in `companion.bench.planner`): ``eta_ij = 1 / (1 + l_ij + d(j, goal) - d(i, goal))``,
       the same distance field read as the excess cost of the step (0 on a
       step along a shortest path, so eta = 1 there). Unlike ``1 / (d + 1)``,
       whose neighbour ratios tend to 1 far from the goal (at d = 100 a step
