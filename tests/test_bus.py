@@ -6,7 +6,15 @@ import pytest
 import zenoh
 
 from companion import bus as busmod
-from companion.bus import PayloadError, encode, key, parse_key, sign, validate_plan, verify
+from companion.bus import (
+    PayloadError,
+    encode,
+    key,
+    parse_key,
+    sign,
+    validate_plan,
+    verify,
+)
 
 
 def good_plan(**over):

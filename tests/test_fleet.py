@@ -1,9 +1,8 @@
 """Reservations, conflicts and the fleet priority rule (companion.fleet), on plans checkable by hand."""
 
+import dataclasses
 import json
 import math
-
-import dataclasses
 
 from companion.bus import Plan
 from companion.fleet import FleetState, committed, first_conflict, occupancy, outranks

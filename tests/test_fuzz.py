@@ -20,19 +20,19 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from mavfakes import GRID10, FakeVehicle, Ground, until
+from mavfakes import grid10_mission as mission
 from procs import ROOT, Proc, free_port_base, python_module
-from test_link import FakeVehicle, until
 
 from companion.grid import GridSpec
-from companion.mavlink import MODE_MANUAL, mavlink, mavutil
+from companion.mavlink import MODE_MANUAL, mavlink
 from companion.mavlink.link import VehicleLink
-from companion.mavlink.mission import Endpoints, MissionDownload, MissionUpload, waypoint_items
+from companion.mavlink.mission import waypoint_items
 from companion.world import BadScan, Scan, WorldView
 
 FRAMES = 100_000
 SEED = 7
 OPEN10 = ROOT / "config/scenarios/open10.toml"
-GRID10 = GridSpec(rows=10, cols=10, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
 HOME = (33.8103, -118.3939)
 INT32_MAX, INT32_MIN, UINT16_MAX = 2**31 - 1, -(2**31), 65535
 NAN, INF = float("nan"), float("inf")
@@ -165,42 +165,6 @@ def test_the_corpus_is_seeded_and_has_every_kind(corpus):
 # (a) the emulator
 # --------------------------------------------------------------------------
 
-
-class Ground:
-    """A pymavlink ground station; `drive` runs a mission transfer state machine over it."""
-
-    def __init__(self, port: int):
-        self.conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
-
-    def recv(self, kind: str, timeout_s: float = 10.0, cond=None):
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            msg = self.conn.recv_match(type=kind, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
-            if msg is not None and msg.get_srcSystem() == 1 and (cond is None or cond(msg)):
-                return msg
-        raise AssertionError(f"no {kind} within {timeout_s} s")
-
-    def drive(self, transfer, timeout_s: float = 20.0):
-        for msg in transfer.start(time.monotonic()):
-            self.conn.mav.send(msg)
-        deadline = time.monotonic() + timeout_s
-        while not transfer.done and time.monotonic() < deadline:
-            msg = self.conn.recv_match(blocking=True, timeout=0.02)
-            now = time.monotonic()
-            for m in (transfer.on_message(msg, now) if msg is not None else []) + transfer.poll(now):
-                self.conn.mav.send(m)
-        assert transfer.ok, f"transfer failed: {transfer.error}"
-        return transfer
-
-    def upload(self, items):
-        return self.drive(MissionUpload(items, Endpoints(1, own_component=190)))
-
-    def download(self):
-        return self.drive(MissionDownload(Endpoints(1, own_component=190))).items
-
-
-def mission(cells, depth_m: float = 2.0):
-    return waypoint_items([GRID10.cell_latlon(c) for c in cells], GRID10.cell_latlon((0, 0)), depth_m)
 
 
 class Drain(threading.Thread):

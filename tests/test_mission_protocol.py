@@ -1,10 +1,7 @@
 """The mission upload/download state machines, driven by scripted and simulated vehicles (no sockets).
 
-`SimVehicle` is the vehicle side of the protocol reduced from ArduPilot's
-``MissionItemProtocol`` (legacy MISSION_REQUEST, INVALID_SEQUENCE for an item
-it did not ask for, ERROR for an item after the upload, re-requests on its own
-timer, item 0 overwritten with home, non-INT frame numbers on download).
-`simulate` runs a machine against it over a lossy channel in simulated time.
+`simulate` runs a machine against `mavfakes.SimVehicle` (the vehicle side of
+the protocol as ArduPilot has it) over a lossy channel in simulated time.
 """
 
 from __future__ import annotations
@@ -13,6 +10,7 @@ import heapq
 import random
 
 import pytest
+from mavfakes import GCS, GCS_COMP, HOME, VEHICLE, SimVehicle, wire
 
 from companion.mavlink import mavlink
 from companion.mavlink.mission import (
@@ -29,16 +27,7 @@ from companion.mavlink.mission import (
     waypoint_items,
 )
 
-VEHICLE = 1
-GCS, GCS_COMP = 255, 191
 EP = Endpoints(target_system=VEHICLE)
-HOME = (33.8103, -118.3939)
-
-
-def wire(msg, src_system=VEHICLE, src_component=1):
-    """``msg`` as it arrives after encoding and decoding (headers set, floats in float32)."""
-    sender = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
-    return mavlink.MAVLink(None).decode(bytearray(msg.pack(sender)))
 
 
 def mission(n: int) -> list[MissionItem]:
@@ -58,98 +47,6 @@ def ack(result, mission_type=0, **kw):
 
 def seqs(msgs):
     return [(m.get_type(), getattr(m, "seq", None)) for m in msgs]
-
-
-# --------------------------------------------------------------------------
-# A vehicle model, reduced from ArduPilot's MissionItemProtocol
-# --------------------------------------------------------------------------
-
-
-class SimVehicle:
-    """The vehicle side of the mission protocol, sans-IO like the machines under test.
-
-    ``rerequest_s``: how long it waits for an item before asking again (ArduPilot: 1 s;
-    the mission protocol's recommended item timeout: 0.25 s). ``upload_timeout_s``: silence after which it
-    cancels an upload (ArduPilot: 8 s).
-    """
-
-    def __init__(self, *, rerequest_s=1.0, upload_timeout_s=8.0, legacy=True, sysid=VEHICLE, home=HOME):
-        self.rerequest_s = rerequest_s
-        self.upload_timeout_s = upload_timeout_s
-        self.legacy = legacy
-        self.sysid = sysid
-        self.home = MissionItem(frame=0, command=16, x=round(home[0] * 1e7), y=round(home[1] * 1e7), z=0.0)
-        self.mission: list[MissionItem] = [self.home]
-        self.receiving = False
-        self.uploads_completed = 0
-        self._incoming: list[MissionItem] = []
-        self._count = 0
-        self._last_receive = self._last_request = 0.0
-
-    def on_message(self, msg, now):
-        kind = msg.get_type()
-        if kind == "MISSION_COUNT":
-            return self._on_count(msg.count, now)
-        if kind == "MISSION_ITEM_INT":
-            return self._on_item(msg, now)
-        if kind == "MISSION_REQUEST_LIST":
-            if self.receiving:
-                return [self._ack(mavlink.MAV_MISSION_DENIED)]
-            return [mavlink.MAVLink_mission_count_message(GCS, GCS_COMP, len(self.mission), 0)]
-        if kind == "MISSION_REQUEST_INT":
-            return self._on_download_request(msg.seq)
-        return []
-
-    def poll(self, now):
-        if not self.receiving:
-            return []
-        if now - self._last_receive > self.upload_timeout_s:
-            self.receiving = False
-            return [self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED)]
-        if now - self._last_request > self.rerequest_s:
-            return [self._request(now)]
-        return []
-
-    def _on_count(self, count, now):
-        self.receiving, self._count, self._incoming = True, count, []
-        self._last_receive = now
-        if count == 0:
-            return self._complete()
-        return [self._request(now)]
-
-    def _on_item(self, msg, now):
-        if not self.receiving:
-            return [self._ack(mavlink.MAV_MISSION_ERROR)]
-        if msg.seq != len(self._incoming):
-            return [self._ack(mavlink.MAV_MISSION_INVALID_SEQUENCE)]
-        self._incoming.append(MissionItem.from_msg(msg))
-        self._last_receive = now
-        if len(self._incoming) == self._count:
-            return self._complete()
-        return [self._request(now)]
-
-    def _complete(self):
-        self.receiving = False
-        self.mission = [self.home] + self._incoming[1:]
-        self.uploads_completed += 1
-        return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
-
-    def _on_download_request(self, seq):
-        if self.receiving:
-            return [self._ack(mavlink.MAV_MISSION_DENIED)]
-        if seq >= len(self.mission):
-            return [self._ack(mavlink.MAV_MISSION_INVALID_SEQUENCE)]
-        item = self.mission[seq]
-        frame = {6: 3, 5: 0, 11: 10}.get(item.frame, item.frame)  # ArduPilot reports non-INT frames
-        return [MissionItem(**{**vars(item), "frame": frame}).to_msg(GCS, GCS_COMP, seq)]
-
-    def _request(self, now):
-        self._last_request = now
-        cls = mavlink.MAVLink_mission_request_message if self.legacy else mavlink.MAVLink_mission_request_int_message
-        return cls(GCS, GCS_COMP, len(self._incoming), 0)
-
-    def _ack(self, result):
-        return mavlink.MAVLink_mission_ack_message(GCS, GCS_COMP, result, 0)
 
 
 def simulate(machine, vehicle, *, loss=0.0, seed=0, latency_s=0.004, tick_s=0.01, limit_s=120.0):

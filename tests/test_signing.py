@@ -13,9 +13,9 @@ import os
 import time
 
 import pytest
+from mavfakes import GRID10, Ground, until
+from mavfakes import grid10_mission as mission
 from procs import Proc, free_port_base, python_module
-from test_fuzz import GRID10, Ground, mission
-from test_link import until
 
 from companion.config import ConfigError, load_fleet
 from companion.mavlink import MODE_AUTO, MODE_MANUAL, mavlink

@@ -20,7 +20,12 @@ from procs import ROOT, Proc, free_port_base, python_module
 
 from companion.grid import GridSpec
 from companion.mavlink import MODE_AUTO, frame_meaning, mavlink, mavutil
-from companion.mavlink.mission import Endpoints, MissionDownload, MissionUpload, waypoint_items
+from companion.mavlink.mission import (
+    Endpoints,
+    MissionDownload,
+    MissionUpload,
+    waypoint_items,
+)
 
 pytestmark = pytest.mark.slow
 

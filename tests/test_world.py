@@ -14,7 +14,16 @@ import numpy as np
 import pytest
 
 from companion.grid import GridSpec
-from companion.world import BLOCKED_AT, HIT, MISS, UINT16_MAX, BadScan, Change, Scan, WorldView
+from companion.world import (
+    BLOCKED_AT,
+    HIT,
+    MISS,
+    UINT16_MAX,
+    BadScan,
+    Change,
+    Scan,
+    WorldView,
+)
 
 SPEC = GridSpec(rows=5, cols=5, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
 FISH_N, FISH_E = SPEC.cell_center_ne((2, 0))
