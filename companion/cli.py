@@ -12,6 +12,7 @@ COMMANDS = {
     "sitl": ("sitl.__main__", "run the fish emulator (MAVLink vehicles like ArduSub SITL)"),
     "companion": ("companion.daemon", "run the companion daemon for the fleet or some fish"),
     "monitor": ("companion.monitor", "watch the fleet's plans over Zenoh"),
+    "router": ("companion.router", "run a Zenoh router for companions on many machines"),
     "demo": ("companion.demo", "emulator + companion + monitor on the paper's map, end to end"),
 }
 

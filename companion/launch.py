@@ -43,6 +43,7 @@ STOP_TIMEOUT_S = 10.0
 KILL_TIMEOUT_S = 5.0
 SITL_READY = "shoal-sitl ready"
 COMPANION_READY = "companion ready"
+ROUTER_READY = "shoal-router ready"
 TAIL_LINES = 40  # of a child's output in a LaunchError
 ORIGIN = (33.8103, -118.3939)  # lat, lon of the north-west corner of the generated grids
 
@@ -226,6 +227,12 @@ class Launch:
         fish = [str(f) for f in fish]
         args = ["--config", str(config)] + (["--fish", *fish] if fish else [])
         return self.start(name, python_module("companion", *args), log_path, ready=ready)
+
+    def router(self, listen: str, *, connect: Iterable[str] = (), log_path: Path | None = None,
+               name: str = "router") -> Child:
+        """``shoal router`` listening on ``listen`` (linked to the routers at ``connect``), ready when it says so."""
+        args = ["--listen", listen] + [a for c in connect for a in ("--connect", c)]
+        return self.start(name, python_module("companion.cli", "router", *args), log_path, ready=ROUTER_READY)
 
     def exited(self) -> list[Child]:
         """The children that are no longer running."""

@@ -200,6 +200,10 @@ def test_bench_fleet_deals_fish_to_processes_and_rewrites_their_endpoints():
     assert rewrite_config(text, Cfg, 9000, "tcp/127.0.0.1:1", ["tcp/127.0.0.1:2", "tcp/127.0.0.1:3"]) == (
         'listen = ["tcp/127.0.0.1:1"]\nconnect = ["tcp/127.0.0.1:2", "tcp/127.0.0.1:3"]\n[[fish]]\nid = 1\n'
         'connection = "tcp:127.0.0.1:9000"\n[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:9020"\n')
+    # through a router: client mode, no listener, the router as the one endpoint
+    assert rewrite_config('mode = "peer"\n' + text, Cfg, 9000, None, ["tcp/127.0.0.1:5"], mode="client") == (
+        'mode = "client"\nlisten = []\nconnect = ["tcp/127.0.0.1:5"]\n[[fish]]\nid = 1\n'
+        'connection = "tcp:127.0.0.1:9000"\n[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:9020"\n')
 
 
 def test_a_fish_waits_for_the_first_plans_of_the_fish_that_outrank_it():

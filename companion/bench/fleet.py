@@ -5,7 +5,9 @@ in the emulator at ``--speedup`` and the companion for the whole fleet
 (``config/fleet16.toml``, rewritten to ephemeral ports under ``--out``): one
 process, or ``--processes K`` processes serving a share of the fish each
 (``--fish``; process k listens on its own endpoint and connects to those
-before it, as companions on K machines would). It listens to every plan on
+before it, as companions on K machines would; with ``--router``, every
+process runs in Zenoh ``client`` mode against one ``shoal router``, as
+companions on separate vehicles would). It listens to every plan on
 Zenoh, and reports from the emulator's ground truth (``--summary``) and the
 plans heard:
 
@@ -52,13 +54,14 @@ DEFAULT_SCENARIO = "config/scenarios/fleet16.toml"
 DEFAULT_CONFIG = "config/fleet16.toml"
 
 
-def rewrite_config(text: str, cfg, base: int, listen: str, connect: list[str] = ()) -> str:
-    """The fleet config with fish i on ``base + 10 (i - 1)``, Zenoh on ``listen`` (connecting to ``connect``),
-    the chart made absolute."""
+def rewrite_config(text: str, cfg, base: int, listen: str | None, connect: list[str] = (), mode: str = "peer") -> str:
+    """The fleet config with fish i on ``base + 10 (i - 1)``, Zenoh in ``mode`` on ``listen`` (none: no
+    listener, as a client has) connecting to ``connect``, the chart made absolute."""
     ids = iter([f.id for f in cfg.fish])
     text = re.sub(r'(?m)^connection\s*=\s*".*"', lambda m: f'connection = "tcp:127.0.0.1:{base + 10 * (next(ids) - 1)}"',
                   text)
-    text = re.sub(r"(?m)^listen\s*=.*$", f'listen = ["{listen}"]', text)
+    text = re.sub(r"(?m)^listen\s*=.*$", f'listen = ["{listen}"]' if listen else "listen = []", text)
+    text = re.sub(r'(?m)^mode\s*=\s*"(peer|client|router)"', f'mode = "{mode}"', text)
     text, n = re.subn(r"(?m)^connect\s*=.*$", "connect = [" + ", ".join(f'"{c}"' for c in connect) + "]", text)
     if n != 1:
         raise ConfigError(f"the fleet config needs exactly one [zenoh] connect = [...] line to rewrite, not {n}")
@@ -151,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="bench-fleet-out", help="output directory (default bench-fleet-out/)")
     ap.add_argument("--processes", type=int, default=1, metavar="K",
                     help="companion processes, the fish dealt among them (default 1)")
+    ap.add_argument("--router", action="store_true",
+                    help="companions in Zenoh client mode through one `shoal router`, as on separate vehicles")
     args = ap.parse_args(argv)
     if args.processes < 1:
         ap.error(f"--processes must be at least 1, not {args.processes}")
@@ -163,12 +168,15 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = free_base(max(f.id for f in cfg.fish) + 1)
     groups = split(sorted(f.id for f in cfg.fish), args.processes)
-    endpoints = [f"tcp/127.0.0.1:{free_port()}" for _ in groups]
+    router = f"tcp/127.0.0.1:{free_port()}" if args.router else None
+    endpoints = [router] if router else [f"tcp/127.0.0.1:{free_port()}" for _ in groups]
     companions = []  # (config path, fish ids or None for all, log path)
     for k, group in enumerate(groups):
         path = out / ("fleet.toml" if len(groups) == 1 else f"fleet-{k}.toml")
+        listen, connect = (None, [router]) if router else (endpoints[k], endpoints[:k])
         try:
-            text = rewrite_config(Path(args.config).read_text(), cfg, base, endpoints[k], endpoints[:k])
+            text = rewrite_config(Path(args.config).read_text(), cfg, base, listen, connect,
+                                  mode="client" if router else "peer")
         except ConfigError as exc:
             print(f"bench_fleet: {args.config}: {exc}", file=sys.stderr)
             return 2
@@ -177,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
         companions.append((path, group if len(groups) > 1 else None, out / log_name))
     try:
         with Launch() as procs:
+            if router:
+                procs.router(router, log_path=out / "router.log")
             return _run(cfg, args, out, companions, base, endpoints, procs)
     except RuntimeError as exc:
         print(f"bench_fleet: {exc}", file=sys.stderr)
@@ -199,7 +209,7 @@ def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], proc
     goals = {f.id: f.goal for f in cfg.fish}
     plans: list[dict] = []
     latest: dict[int, dict] = {}
-    conf = busmod.zenoh_config("peer", (), endpoints)
+    conf = busmod.zenoh_config("client" if args.router else "peer", (), endpoints)
     conf.insert_json5("listen/endpoints", "[]")
     t0 = time.monotonic()
     with zenoh.open(conf) as session:
@@ -229,10 +239,11 @@ def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], proc
     procs.stop()  # the emulator writes its summary as it stops
     with open(out / "plans.jsonl", "w", encoding="utf-8") as f:
         f.writelines(json.dumps(p) + "\n" for p in plans)
-    return _report(out, goals, plans, latest, wall_s, args.speedup, len(companions))
+    return _report(out, goals, plans, latest, wall_s, args.speedup, len(companions), args.router)
 
 
-def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, processes: int) -> int:
+def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, processes: int,
+            router: bool = False) -> int:
     summary_path = out / "sitl-summary.json"
     if not summary_path.exists():
         print(f"bench_fleet: the emulator wrote no summary ({summary_path})", file=sys.stderr)
@@ -255,7 +266,8 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
             "distance_m": s.get("distance_m"),
         }
     report = {
-        "fish": len(goals), "speedup": speedup, "processes": processes, "wall_s": round(wall_s, 1), "sim_time_s": truth["sim_time_s"],
+        "fish": len(goals), "speedup": speedup, "processes": processes, "router": router,
+        "wall_s": round(wall_s, 1), "sim_time_s": truth["sim_time_s"],
         "collisions": truth["collisions"], "all_arrived": all(v["arrived"] for v in per_fish.values()),
         "plans_heard": len(plans), "plans_computed": len(done),
         "planning_s_total": round(sum(v["planning_s"] for v in per_fish.values()), 3),
@@ -264,7 +276,8 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
     }
     (out / "bench-fleet.json").write_text(json.dumps(report, indent=1) + "\n")
     print(f"bench_fleet: {report['fish']} fish, speedup {speedup:g}, {processes} companion process"
-          f"{'es' if processes > 1 else ''}: {report['wall_s']:.0f} s wall, "
+          f"{'es' if processes > 1 else ''}{' (client mode, one router)' if router else ''}: "
+          f"{report['wall_s']:.0f} s wall, "
           f"{report['sim_time_s']:.0f} s simulated, {report['collisions']} collisions, "
           f"all arrived: {'yes' if report['all_arrived'] else 'NO'}")
     print(f"  plans heard {report['plans_heard']}, computed {report['plans_computed']}, "
