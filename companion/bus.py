@@ -327,10 +327,15 @@ def _canonical(d: dict) -> bytes:
 # --------------------------------------------------------------------------
 
 
-def zenoh_config(mode: str = "peer", listen=(), connect=(), config_file: Path | None = None) -> zenoh.Config:
+def zenoh_config(mode: str = "peer", listen=(), connect=(), config_file: Path | None = None,
+                 wait_for_router: bool = False) -> zenoh.Config:
     """One Config: the JSON5 file if given, then mode and endpoints; multicast scouting off.
 
     Loopback and explicit endpoints by default, so nothing leaks onto a ship's LAN.
+    ``wait_for_router``: in client mode, opening the session waits (retrying
+    with Zenoh's backoff, 1 s growing to 4 s) until one of the ``connect``
+    endpoints answers, where Zenoh's own default gives up at once: a daemon on
+    a vehicle whose router is not up yet must wait for it, not exit.
     """
     conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
@@ -338,6 +343,8 @@ def zenoh_config(mode: str = "peer", listen=(), connect=(), config_file: Path | 
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if wait_for_router and mode == "client":
+        conf.insert_json5("connect/timeout_ms", "-1")
     conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
 

@@ -342,11 +342,16 @@ def _parse_zenoh(t: Table) -> ZenohConfig:
     d = ZenohConfig()
     listen = tuple(_endpoints(z, "listen", list(d.listen)))
     connect = tuple(_endpoints(z, "connect", []))
+    mode = z.str("mode", d.mode, choices={"peer", "client", "router"})
+    config_file = z.path("config_file", None)
+    if mode == "client" and not connect and config_file is None:
+        # a client talks to routers only: with none to connect to, the companion would wait for ever
+        raise z.error("connect", "client mode needs at least one router endpoint, e.g. ['tcp/192.168.2.1:7447']")
     return ZenohConfig(
-        mode=z.str("mode", d.mode, choices={"peer", "client", "router"}),
+        mode=mode,
         listen=listen,
         connect=connect,
-        config_file=z.path("config_file", None),
+        config_file=config_file,
         fleet_key=read_key(z, "fleet_key", min_len=16),
     )
 

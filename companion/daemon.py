@@ -48,7 +48,10 @@ class Companion:
             import zenoh
 
             z = cfg.zenoh
-            self.session = zenoh.open(busmod.zenoh_config(z.mode, z.listen, z.connect, z.config_file))
+            if z.mode == "client":
+                log.info("zenoh: client mode, waiting for a router at %s", ", ".join(z.connect) or "(none configured)")
+            self.session = zenoh.open(busmod.zenoh_config(z.mode, z.listen, z.connect, z.config_file,
+                                                          wait_for_router=True))
             self.bus = busmod.Bus(self.session, cfg.fleet, z.fleet_key)
         self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus) for f in cfg.fish]
         self.local_ids = {f.id for f in cfg.fish}

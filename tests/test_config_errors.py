@@ -29,6 +29,7 @@ goal = [29, 29]
 
 # (name, text to replace, replacement, field the message must name)
 FLEET_CASES = [
+    ("client mode with no router", 'listen = ["tcp/127.0.0.1:0"]', 'mode = "client"\nlisten = []', "zenoh.connect"),
     ("rows not an integer", "rows = 30", 'rows = "thirty"', "grid.rows"),
     ("rows out of range", "rows = 30", "rows = -3", "grid.rows"),
     ("origin off the globe", "origin = [33.8103, -118.3939]", "origin = [95.0, 0.0]", "grid.origin"),

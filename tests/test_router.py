@@ -1,14 +1,17 @@
-"""`shoal router` as real processes: a plan crosses a chain of two routers between client sessions."""
+"""`shoal router` as real processes: a plan crosses a chain of two routers between client sessions, and a
+companion in client mode started before its router waits for it."""
 
+import json
 import queue
 import time
 
 import pytest
 import zenoh
-from procs import Proc, free_port, python_module
+from procs import Proc, free_port, free_port_base, launch, python_module
 
 from companion import bus as busmod
 from companion.bus import Plan
+from companion.launch import fleet_toml, scenario_toml
 
 pytestmark = pytest.mark.slow
 
@@ -57,3 +60,22 @@ def test_a_bad_endpoint_is_one_line_and_exit_2():
     assert proc.popen.wait(timeout=30) == 2
     lines = [line for line in proc.output().splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("shoal router: cannot open a router with listen=['tcp/nowhere']")
+
+
+def test_a_client_companion_started_before_its_router_waits_for_it_and_its_fish_arrives(tmp_path):
+    rows, cols = 10, 10
+    base, router_at = free_port_base(1), f"tcp/127.0.0.1:{free_port()}"
+    (tmp_path / "scenario.toml").write_text(scenario_toml(rows, cols, [(1, (1, 1), 90.0)]))
+    text = fleet_toml("late", rows, cols, [(1, (8, 8))], base, "unused", [router_at])
+    (tmp_path / "fleet.toml").write_text(text.replace('mode = "peer"\nlisten = ["unused"]', 'mode = "client"\nlisten = []'))
+    summary = tmp_path / "summary.json"
+    with launch() as procs:
+        procs.emulator(tmp_path / "scenario.toml", speedup=4, base_port=base, summary=summary, name="sitl")
+        comp = procs.companion(tmp_path / "fleet.toml", ready=f"waiting for a router at {router_at}")
+        time.sleep(5.0)  # the router is down for this long: the companion must still be there, not planning
+        assert comp.running() and "fish 1: replan" not in comp.output(), comp.output()
+        procs.router(router_at)
+        comp.wait_for("companion ready", 30.0)
+        comp.wait_for("fish 1: reached", 60.0)
+    truth = json.loads(summary.read_text())
+    assert truth["collisions"] == 0 and truth["fish"]["1"]["final_cell"] == [8, 8]
