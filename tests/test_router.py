@@ -72,7 +72,7 @@ def test_a_client_companion_started_before_its_router_waits_for_it_and_its_fish_
     with launch() as procs:
         procs.emulator(tmp_path / "scenario.toml", speedup=4, base_port=base, summary=summary, name="sitl")
         comp = procs.companion(tmp_path / "fleet.toml", ready=f"waiting for a router at {router_at}")
-        time.sleep(5.0)  # the router is down for this long: the companion must still be there, not planning
+        time.sleep(10.0)  # the router is down for this long: the companion must still be there, not planning
         assert comp.running() and "fish 1: replan" not in comp.output(), comp.output()
         procs.router(router_at)
         comp.wait_for("companion ready", 30.0)
