@@ -29,6 +29,9 @@ def handle_message(v: Vehicle, link: int, msg, now_s: float) -> None:
     """Apply one message from ``link`` to vehicle ``v``; ``now_s`` is the protocol (wall) clock."""
     kind = msg.get_type()
     if kind in MISSION_MESSAGES:
+        if getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION) == M.MAV_MISSION_TYPE_FENCE:
+            v.outbox.extend(v.fence.handle(link, msg, now_s).replies)  # the mission run goes on as it was
+            return
         outcome = v.mission.handle(link, msg, now_s)
         v.outbox.extend(outcome.replies)
         if outcome.mission_changed:

@@ -35,8 +35,11 @@ value type the companion uploads; an item's sequence number is its index in the
 tuple. `MissionItem` rounds its floats to float32 as the wire does, so a
 download sends back exactly the values `check_item` stored.
 
-Only ``MAV_MISSION_TYPE_MISSION`` is served (others: MAV_MISSION_UNSUPPORTED), and
-messages whose target_system/target_component are not ours (or 0) are ignored.
+A server keeps the items of one ``mission_type``: this one the mission
+(``MAV_MISSION_TYPE_MISSION``), `sitl.fences.FenceServer` the geofence, through
+three hooks (`_check`, `_accepted`, `_kept`); messages of another type are
+answered MAV_MISSION_UNSUPPORTED, and messages whose
+target_system/target_component are not ours (or 0) are ignored.
 
 Timeouts run on the clock the caller passes in; the emulator passes wall-clock
 time, because the partner on the other end of the link times out on its own wall
@@ -143,7 +146,7 @@ class MissionServer:
     Parameters
     ----------
     sysid, compid : this vehicle's MAVLink ids (messages for others are ignored).
-    home : the home item (item 0); `set_home` moves it.
+    home : the home item (item 0); `set_home` moves it. None: no home (the fence has none).
     area : where waypoints may lie; items outside get INVALID_PARAM5_X / PARAM6_Y.
     request_int : ask for items with MISSION_REQUEST_INT instead of MISSION_REQUEST.
     max_items : the largest count accepted (MAV_MISSION_NO_SPACE above it).
@@ -158,7 +161,7 @@ class MissionServer:
     (['MISSION_REQUEST'], <UploadState.RECEIVING: 'receiving'>)
     """
 
-    def __init__(self, sysid: int, compid: int, home: MissionItem, area: Area,
+    def __init__(self, sysid: int, compid: int, home: MissionItem | None, area: Area,
                  request_int: bool = False, max_items: int = 700, upload_timeout_s: float = UPLOAD_TIMEOUT_S):
         self.sysid = sysid
         self.compid = compid
@@ -166,7 +169,7 @@ class MissionServer:
         self.request_int = request_int
         self.max_items = max_items
         self.upload_timeout_s = upload_timeout_s
-        self.items: tuple[MissionItem, ...] = (home,)  # item i is seq i
+        self.items: tuple[MissionItem, ...] = (home,) if home is not None else ()  # item i is seq i
         self.current_seq = 0  # reported as ``current`` on download; kept by the vehicle
         self._upload: _Upload | None = None
         self._finished: _Finished | None = None
@@ -195,7 +198,7 @@ class MissionServer:
         handler = self._HANDLERS.get(kind)
         if handler is None or not self._for_us(msg):
             return Outcome()
-        if getattr(msg, "mission_type", MISSION_TYPE) != MISSION_TYPE:
+        if getattr(msg, "mission_type", MISSION_TYPE) != self.mission_type:
             return Outcome() if kind == "MISSION_ACK" else self._unsupported_type(link, msg)
         return handler(self, link, msg, now_s)
 
@@ -231,7 +234,7 @@ class MissionServer:
         if msg.count > self.max_items:
             return Outcome([self._ack(link, src, comp, mavlink.MAV_MISSION_NO_SPACE)])
         if msg.count == 0:
-            self.items = self.items[:1]
+            self.items = self._kept()
             self._finished = None
             return Outcome([self._ack(link, src, comp, mavlink.MAV_MISSION_ACCEPTED)], mission_changed=True)
         self._upload = _Upload(link, src, comp, msg.count, started_s=now_s)
@@ -246,7 +249,7 @@ class MissionServer:
             return Outcome([self._ack(link, up.sysid, up.compid, mavlink.MAV_MISSION_INVALID_SEQUENCE)])
         if msg.seq != up.expected:  # a duplicate or an item from the future: ask for the one we need
             return Outcome([self._request(up, now_s)])
-        error, item = check_item(msg, self.area)
+        error, item = self._check(msg)
         if error != mavlink.MAV_MISSION_ACCEPTED:
             self._upload = None
             return Outcome([self._ack(link, up.sysid, up.compid, error)])
@@ -257,8 +260,11 @@ class MissionServer:
         return self._complete(up, now_s)
 
     def _complete(self, up: _Upload, now_s: float) -> Outcome:
-        self.items = (self.items[0],) + tuple(up.staged[1:])
         self._upload = None
+        accepted = self._accepted(tuple(up.staged))
+        if isinstance(accepted, int):
+            return Outcome([self._ack(up.link, up.sysid, up.compid, accepted)])
+        self.items = accepted
         self._finished = _Finished(up.link, up.count - 1, now_s)
         return Outcome([self._ack(up.link, up.sysid, up.compid, mavlink.MAV_MISSION_ACCEPTED)], mission_changed=True)
 
@@ -277,13 +283,13 @@ class MissionServer:
     def _request(self, up: _Upload, now_s: float) -> Reply:
         up.last_request_s = now_s
         if self.request_int:
-            msg = mavlink.MAVLink_mission_request_int_message(up.sysid, up.compid, up.expected, MISSION_TYPE)
+            msg = mavlink.MAVLink_mission_request_int_message(up.sysid, up.compid, up.expected, self.mission_type)
         else:
-            msg = mavlink.MAVLink_mission_request_message(up.sysid, up.compid, up.expected, MISSION_TYPE)
+            msg = mavlink.MAVLink_mission_request_message(up.sysid, up.compid, up.expected, self.mission_type)
         return Reply(up.link, msg)
 
     def _ack(self, link: int, sysid: int, compid: int, result: int) -> Reply:
-        return Reply(link, mavlink.MAVLink_mission_ack_message(sysid, compid, result, MISSION_TYPE))
+        return Reply(link, mavlink.MAVLink_mission_ack_message(sysid, compid, result, self.mission_type))
 
     # ------------------------------------------------------------------
     # Download, clear
@@ -291,7 +297,7 @@ class MissionServer:
 
     def _on_request_list(self, link: int, msg, now_s: float) -> Outcome:
         count = mavlink.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                      len(self.items), MISSION_TYPE)
+                                                      len(self.items), self.mission_type)
         return Outcome([Reply(link, count)])
 
     def _on_request_item(self, link: int, msg, now_s: float) -> Outcome:
@@ -301,16 +307,36 @@ class MissionServer:
         item = self.items[msg.seq]
         current = int(msg.seq == self.current_seq)
         if msg.get_type() == "MISSION_REQUEST_INT":
-            return Outcome([Reply(link, item.to_msg(src, comp, msg.seq, current=current))])
-        return Outcome([Reply(link, legacy_item_msg(item, src, comp, msg.seq, current=current))])
+            return Outcome([Reply(link, item.to_msg(src, comp, msg.seq, current=current,
+                                                    mission_type=self.mission_type))])
+        return Outcome([Reply(link, legacy_item_msg(item, src, comp, msg.seq, current=current,
+                                                    mission_type=self.mission_type))])
 
     def _on_clear_all(self, link: int, msg, now_s: float) -> Outcome:
         if self._upload is not None and self._upload.link == link:
             self._upload = None
-        self.items = self.items[:1]
+        self.items = self._kept()
         self._finished = None
         ack = self._ack(link, msg.get_srcSystem(), msg.get_srcComponent(), mavlink.MAV_MISSION_ACCEPTED)
         return Outcome([ack], mission_changed=True)
+
+    # ------------------------------------------------------------------
+    # What this server keeps (the mission; `sitl.fences.FenceServer`: the fence)
+    # ------------------------------------------------------------------
+
+    mission_type = MISSION_TYPE
+
+    def _check(self, msg) -> tuple[int, MissionItem | None]:
+        """One uploaded item: (MAV_MISSION_RESULT, the item to stage)."""
+        return check_item(msg, self.area)
+
+    def _accepted(self, staged: tuple[MissionItem, ...]) -> tuple[MissionItem, ...] | int:
+        """The items to keep after a complete upload, or the MAV_MISSION_RESULT refusing them: home stays item 0."""
+        return (self.items[0],) + staged[1:]
+
+    def _kept(self) -> tuple[MissionItem, ...]:
+        """What a clear leaves: home."""
+        return self.items[:1]
 
     _HANDLERS = {
         "MISSION_COUNT": _on_count,
@@ -364,7 +390,8 @@ def check_item(msg, area: Area) -> tuple[int, MissionItem | None]:
     return mavlink.MAV_MISSION_ACCEPTED, item
 
 
-def legacy_item_msg(item: MissionItem, target_system: int, target_component: int, seq: int, *, current: int = 0):
+def legacy_item_msg(item: MissionItem, target_system: int, target_component: int, seq: int, *, current: int = 0,
+                    mission_type: int = MISSION_TYPE):
     """A legacy MISSION_ITEM carrying ``item`` at ``seq``, with ``x``/``y`` in float degrees.
 
     The counterpart of `MissionItem.to_msg` for a partner that asked with
@@ -380,7 +407,7 @@ def legacy_item_msg(item: MissionItem, target_system: int, target_component: int
     return mavlink.MAVLink_mission_item_message(
         target_system, target_component, seq, item.frame, item.command, current,
         item.autocontinue, item.param1, item.param2, item.param3, item.param4,
-        item.lat, item.lon, item.z, MISSION_TYPE,
+        item.lat, item.lon, item.z, mission_type,
     )  # fmt: skip
 
 

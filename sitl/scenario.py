@@ -23,7 +23,10 @@ error names the file and the field (``paper30.toml: fish[1].start: ...``):
     ``sonar`` table: ``range_m`` (5), ``fov_deg`` (120), ``sectors`` (24, at most
     72), ``rate_hz`` (5), ``min_m`` (0.1); and optionally a MAVLink 2 signing key,
     ``signing_key_file = PATH`` (hex, mode 0600) or ``signing_key_env = NAME``,
-    the same keys as the fleet config.
+    the same keys as the fleet config; ``fence = PATH``: a geofence the vehicle
+    holds from the start (a GeoJSON or QGroundControl ``.plan`` file, relative
+    to the scenario file; `companion.charts`), as if a ground station had
+    uploaded it.
 ``[link]``
     Faults on every fish's link: ``loss`` (probability that each message, in
     either direction, is dropped), ``latency_ms`` (one-way delay, wall clock,
@@ -45,7 +48,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.config import ConfigError, Table, load_toml, parse_grid, read_key
+from companion.charts import ChartError, read_areas
+from companion.fence import FenceError, fence_items
 from companion.grid import Cell, GridSpec, MapFormatError, load_map, random_grid
+from companion.mavlink.mission import MissionItem
 
 MAX_SECTORS = 72  # OBSTACLE_DISTANCE.distances has 72 entries
 
@@ -84,6 +90,7 @@ class FishConfig:
     heading_deg: float = 0.0
     sonar: SonarConfig = field(default_factory=SonarConfig)
     signing_key: bytes | None = field(default=None, repr=False)
+    fence: tuple[MissionItem, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -254,7 +261,8 @@ def _parse_fleet(t: Table, grid: GridSpec) -> tuple[FishConfig, ...]:
 
 
 def _parse_fish(f: Table, grid: GridSpec) -> FishConfig:
-    _only(f, {"id", "start", "speed_mps", "turn_rate_dps", "heading_deg", "sonar", "signing_key_file", "signing_key_env"})
+    _only(f, {"id", "start", "speed_mps", "turn_rate_dps", "heading_deg", "sonar", "signing_key_file", "signing_key_env",
+              "fence"})
     d = FishConfig(id=1, start=(0, 0))
     return FishConfig(
         id=f.int("id", lo=1, hi=254),
@@ -264,7 +272,19 @@ def _parse_fish(f: Table, grid: GridSpec) -> FishConfig:
         heading_deg=f.float("heading_deg", d.heading_deg, lo=-360.0, hi=360.0) % 360.0,
         sonar=_parse_sonar(f.table("sonar")),
         signing_key=read_key(f, "signing_key", exact_len=32),
+        fence=_parse_fence(f),
     )
+
+
+def _parse_fence(f: Table) -> tuple[MissionItem, ...]:
+    """``fence = PATH``: the fence items of the areas in a GeoJSON or QGroundControl plan file."""
+    path = f.path("fence", None)
+    if path is None:
+        return ()
+    try:
+        return tuple(fence_items(read_areas(path)))
+    except (ChartError, FenceError) as exc:
+        raise f.error("fence", str(exc)) from None
 
 
 def _parse_sonar(s: Table) -> SonarConfig:

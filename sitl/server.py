@@ -277,7 +277,7 @@ class Server:
         now = time.monotonic()
         for port in self.ports:
             port.deliver(now)
-            port.vehicle.outbox.extend(port.vehicle.mission.poll(now))
+            port.vehicle.outbox.extend(port.vehicle.mission.poll(now) + port.vehicle.fence.poll(now))
             port.collect(self.world.t_s, now)
             port.transmit(now)
             for client in list(port.clients.values()):

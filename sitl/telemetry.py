@@ -112,7 +112,7 @@ def obstacle_distance(v: Vehicle, obstacles: Callable[[], np.ndarray]):
 def autopilot_version(v: Vehicle):
     caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)  # ground stations ask
     return M.MAVLink_autopilot_version_message(caps, ARDUPILOT_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                0, 0, v.id, [0] * 18)
 

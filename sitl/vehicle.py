@@ -41,6 +41,7 @@ import numpy as np
 from companion.mavlink import ARDUSUB_MODES, AUTOPILOT_COMPONENT, MODE_AUTO, MODE_MANUAL, mavlink
 from companion.mavlink.mission import MissionItem
 from sitl import telemetry
+from sitl.fences import FenceServer
 from sitl.missions import NAV_COMMANDS, Area, MissionServer, Reply
 from sitl.motion import Guidance, Pose
 from sitl.params import Param, ParamTable
@@ -92,6 +93,8 @@ class Vehicle:
         self.mission = MissionServer(self.id, AUTOPILOT_COMPONENT, no_home, area,
                                      scenario.mission.request_int, scenario.mission.max_items,
                                      scenario.mission.upload_timeout_s)
+        self.fence = FenceServer(self.id, AUTOPILOT_COMPONENT, request_int=scenario.mission.request_int,
+                                 upload_timeout_s=scenario.mission.upload_timeout_s, items=cfg.fence)
         self.streams = StreamRates({**DEFAULT_RATES_HZ, M.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: self.sonar.rate_hz})
         self.params = self._param_table()
         self.outbox: list[Reply] = []

@@ -29,7 +29,7 @@ import queue
 import time
 from collections.abc import Sequence
 
-from companion.mavlink import AUTOPILOT_COMPONENT, COMPANION_COMPONENT
+from companion.mavlink import AUTOPILOT_COMPONENT, COMPANION_COMPONENT, mavlink
 from companion.mavlink.commands import (  # noqa: F401 - COMMAND_*, MODE_RETRY_S and the names are re-exported
     COMMAND_RETRIES,
     COMMAND_TIMEOUT_S,
@@ -215,6 +215,14 @@ class VehicleLink:
     def download_mission(self, timeout_s: float = 30.0) -> list[MissionItem]:
         """Download the vehicle's mission; raise `MissionDownloadError` if that fails (`MissionClient.download`)."""
         return self._missions.download(timeout_s)
+
+    def download_fence(self, timeout_s: float = 10.0) -> list[MissionItem]:
+        """Download the vehicle's geofence items (`MAV_MISSION_TYPE_FENCE`); `MissionDownloadError` if that fails."""
+        return self._missions.download(timeout_s, mavlink.MAV_MISSION_TYPE_FENCE)
+
+    def upload_fence(self, items: Sequence[MissionItem], timeout_s: float = 30.0) -> UploadResult:
+        """Upload geofence items, leaving the mission alone; the outcome, as `upload_mission` gives it."""
+        return self._missions.upload(items, timeout_s, mavlink.MAV_MISSION_TYPE_FENCE)
 
     # -- public: commands (see CommandClient) --------------------------------
 

@@ -13,8 +13,10 @@ import threading
 import time
 from collections.abc import Sequence
 
+from companion.mavlink import mavlink
 from companion.mavlink.connection import Connection, LinkError
 from companion.mavlink.mission import (
+    MISSION_TYPE,
     Endpoints,
     MissionDownload,
     MissionDownloadError,
@@ -60,8 +62,9 @@ class MissionClient:
         if inbox is not None:
             inbox.put(msg)
 
-    def upload(self, items: Sequence[MissionItem], timeout_s: float) -> UploadResult:
-        """Upload a whole mission (seq 0 first) with `MissionUpload`; block until it ends.
+    def upload(self, items: Sequence[MissionItem], timeout_s: float, mission_type: int = MISSION_TYPE) -> UploadResult:
+        """Upload a whole mission (seq 0 first), or the items of ``mission_type``, with `MissionUpload`; block
+        until it ends.
 
         Returns the outcome rather than raising for a refused or timed-out upload
         (``UploadResult.ok``, ``error``); `check` turns it into an exception.
@@ -71,7 +74,7 @@ class MissionClient:
         LinkError
             If the link is closed.
         """
-        machine = MissionUpload(items, self.endpoints)
+        machine = MissionUpload(items, self.endpoints, mission_type)
         start = time.monotonic()
         self._run(machine, timeout_s)
         error = machine.error if machine.done else "timeout"
@@ -79,7 +82,7 @@ class MissionClient:
             ok=machine.ok, error=None if machine.ok else error, elapsed_s=time.monotonic() - start,
             retries=machine.resends, verified=machine.verified,
         )  # fmt: skip
-        log.info("%s: upload of %d items %s in %.3f s (%d resends)", self.name, len(items),
+        log.info("%s: upload of %d %s items %s in %.3f s (%d resends)", self.name, len(items), _kind(mission_type),
                  "accepted" if result.ok else f"failed ({result.error})", result.elapsed_s, result.retries)  # fmt: skip
         return result
 
@@ -89,19 +92,19 @@ class MissionClient:
             raise MissionUploadError(f"{self.name}: mission upload failed: {result.error} after {result.elapsed_s:.2f} s")
         return result
 
-    def download(self, timeout_s: float) -> list[MissionItem]:
-        """Download the vehicle's mission with `MissionDownload`.
+    def download(self, timeout_s: float, mission_type: int = MISSION_TYPE) -> list[MissionItem]:
+        """Download the vehicle's mission (or the items of ``mission_type``) with `MissionDownload`.
 
         Raises
         ------
         MissionDownloadError
             If the vehicle refuses or does not answer in time.
         """
-        machine = MissionDownload(self.endpoints)
+        machine = MissionDownload(self.endpoints, mission_type)
         self._run(machine, timeout_s)
         if not machine.ok:
             error = machine.error if machine.done else "timeout"
-            raise MissionDownloadError(f"{self.name}: mission download failed: {error}")
+            raise MissionDownloadError(f"{self.name}: {_kind(mission_type)} download failed: {error}")
         return machine.items
 
     def _run(self, machine, timeout_s: float) -> None:
@@ -126,3 +129,11 @@ class MissionClient:
                     self._conn.send_all(machine.poll(time.monotonic()))
             finally:
                 self._inbox = None
+
+
+_KINDS = {MISSION_TYPE: "mission", mavlink.MAV_MISSION_TYPE_FENCE: "fence", mavlink.MAV_MISSION_TYPE_RALLY: "rally"}
+
+
+def _kind(mission_type: int) -> str:
+    """What logs and errors call a transfer of ``mission_type``."""
+    return _KINDS.get(mission_type, f"mission type {mission_type}")

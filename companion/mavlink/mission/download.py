@@ -48,8 +48,8 @@ class MissionDownload(Transfer):
     (['MISSION_REQUEST_LIST'], 'SENT_LIST')
     """
 
-    def __init__(self, endpoints: Endpoints) -> None:
-        super().__init__(endpoints)
+    def __init__(self, endpoints: Endpoints, mission_type: int = MISSION_TYPE) -> None:
+        super().__init__(endpoints, mission_type)
         self.state = DownloadState.IDLE
         self.items: list[MissionItem] = []
         self.count: int | None = None
@@ -73,7 +73,7 @@ class MissionDownload(Transfer):
 
     def on_message(self, msg, now: float) -> list:
         """Handle a message from the vehicle; non-mission and foreign messages are ignored."""
-        if self.done or self.state is DownloadState.IDLE or not self.endpoints.accepts(msg):
+        if self.done or self.state is DownloadState.IDLE or not self.endpoints.accepts(msg, self.mission_type):
             return []
         kind = msg.get_type()
         if kind == "MISSION_COUNT":
@@ -114,7 +114,13 @@ class MissionDownload(Transfer):
     def _on_item(self, msg, now: float) -> list:
         if self.state is not DownloadState.REQUESTING or msg.seq != len(self.items):
             return []
-        self.items.append(MissionItem.from_msg(msg))
+        try:
+            item = MissionItem.from_msg(msg)
+        except ValueError as exc:  # a legacy item with NaN coordinates: the vehicle holds nothing usable
+            self.state = DownloadState.FAILED
+            self.error = str(exc)
+            return []
+        self.items.append(item)
         self._progress(now)
         if len(self.items) == self.count:
             return self._finish()
@@ -125,7 +131,7 @@ class MissionDownload(Transfer):
         ep = self.endpoints
         return [
             mavlink.MAVLink_mission_request_int_message(
-                ep.target_system, ep.target_component, len(self.items), MISSION_TYPE
+                ep.target_system, ep.target_component, len(self.items), self.mission_type
             )
         ]
 
@@ -134,12 +140,12 @@ class MissionDownload(Transfer):
         ep = self.endpoints
         return [
             mavlink.MAVLink_mission_ack_message(
-                ep.target_system, ep.target_component, mavlink.MAV_MISSION_ACCEPTED, MISSION_TYPE
+                ep.target_system, ep.target_component, mavlink.MAV_MISSION_ACCEPTED, self.mission_type
             )
         ]
 
     def _list_msg(self):
         ep = self.endpoints
         return mavlink.MAVLink_mission_request_list_message(
-            ep.target_system, ep.target_component, MISSION_TYPE
+            ep.target_system, ep.target_component, self.mission_type
         )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -59,9 +60,17 @@ class MissionItem:
 
     @classmethod
     def from_msg(cls, msg) -> MissionItem:
-        """The item carried by a MISSION_ITEM_INT or a legacy MISSION_ITEM message."""
+        """The item carried by a MISSION_ITEM_INT or a legacy MISSION_ITEM message.
+
+        Raises
+        ------
+        ValueError
+            For a legacy MISSION_ITEM whose ``x`` or ``y`` is not finite (no integer carries it).
+        """
         x, y = msg.x, msg.y
         if msg.get_type() == "MISSION_ITEM":
+            if not (math.isfinite(x) and math.isfinite(y)):
+                raise ValueError(f"item {msg.seq}: x/y {x!r}, {y!r} are not finite")
             scale = 1e7 if msg.frame in SUPPORTED_MISSION_FRAMES else 1e4  # those are the global frames
             x, y = round(x * scale), round(y * scale)
         return cls(
@@ -70,12 +79,13 @@ class MissionItem:
             autocontinue=msg.autocontinue,
         )  # fmt: skip
 
-    def to_msg(self, target_system: int, target_component: int, seq: int, *, current: int = 0):
-        """A MISSION_ITEM_INT message carrying this item at ``seq``."""
+    def to_msg(self, target_system: int, target_component: int, seq: int, *, current: int = 0,
+               mission_type: int = MISSION_TYPE):
+        """A MISSION_ITEM_INT message carrying this item at ``seq`` (of the mission, or of ``mission_type``)."""
         return mavlink.MAVLink_mission_item_int_message(
             target_system, target_component, seq, self.frame, self.command, current,
             self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            self.x, self.y, self.z, MISSION_TYPE,
+            self.x, self.y, self.z, mission_type,
         )  # fmt: skip
 
     def matches(self, other: MissionItem) -> bool:

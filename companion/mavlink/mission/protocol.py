@@ -77,8 +77,8 @@ class Endpoints:
     own_system: int = GCS_SYSTEM
     own_component: int = COMPANION_COMPONENT
 
-    def accepts(self, msg) -> bool:
-        """Guard clauses: from the vehicle, to us (or broadcast), about the mission (not fence/rally)."""
+    def accepts(self, msg, mission_type: int = MISSION_TYPE) -> bool:
+        """Guard clauses: from the vehicle, to us (or broadcast), about ``mission_type`` (by default the mission)."""
         if msg.get_srcSystem() != self.target_system:
             return False
         if msg.get_srcComponent() != self.target_component:
@@ -87,14 +87,19 @@ class Endpoints:
             return False
         if getattr(msg, "target_component", self.own_component) not in (self.own_component, 0):
             return False
-        return getattr(msg, "mission_type", MISSION_TYPE) == MISSION_TYPE
+        return getattr(msg, "mission_type", MISSION_TYPE) == mission_type
 
 
 class Transfer:
-    """Retry bookkeeping shared by upload and download: progress, stall periods, resends."""
+    """Retry bookkeeping shared by upload and download: progress, stall periods, resends.
 
-    def __init__(self, endpoints: Endpoints) -> None:
+    ``mission_type`` is what is transferred: the mission (the default), or the
+    fence (``MAV_MISSION_TYPE_FENCE``), which the same protocol carries apart.
+    """
+
+    def __init__(self, endpoints: Endpoints, mission_type: int = MISSION_TYPE) -> None:
         self.endpoints = endpoints
+        self.mission_type = mission_type
         self.retries = 0  # retry periods in a row without progress
         self.resends = 0  # messages sent again, over the whole transfer
         self.error: str | None = None

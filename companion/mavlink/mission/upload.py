@@ -80,6 +80,8 @@ class MissionUpload(Transfer):
         The whole mission, seq 0 first (for ArduSub, a home placeholder; see `waypoint_items`).
     endpoints
         Vehicle and companion ids; messages not passing `Endpoints.accepts` are ignored.
+    mission_type
+        The mission (default) or the fence: the same protocol, kept apart by the vehicle.
 
     Examples
     --------
@@ -90,8 +92,8 @@ class MissionUpload(Transfer):
     (0, 1)
     """
 
-    def __init__(self, items: Sequence[MissionItem], endpoints: Endpoints) -> None:
-        super().__init__(endpoints)
+    def __init__(self, items: Sequence[MissionItem], endpoints: Endpoints, mission_type: int = MISSION_TYPE) -> None:
+        super().__init__(endpoints, mission_type)
         self.items = list(items)
         self.state = UploadState.IDLE
         self.verified = False
@@ -120,7 +122,7 @@ class MissionUpload(Transfer):
 
     def on_message(self, msg, now: float) -> list:
         """Handle a message from the vehicle; non-mission and foreign messages are ignored."""
-        if self.done or self.state is UploadState.IDLE or not self.endpoints.accepts(msg):
+        if self.done or self.state is UploadState.IDLE or not self.endpoints.accepts(msg, self.mission_type):
             return []
         if self.state is UploadState.VERIFYING:
             return self._verify_step(self._verify.on_message(msg, now))
@@ -198,14 +200,14 @@ class MissionUpload(Transfer):
         self.sent[seq] += 1
         self._resend_at = now + ITEM_TIMEOUT_S
         ep = self.endpoints
-        return [self.items[seq].to_msg(ep.target_system, ep.target_component, seq)]
+        return [self.items[seq].to_msg(ep.target_system, ep.target_component, seq, mission_type=self.mission_type)]
 
     def _start_verify(self, error: str, now: float) -> list:
         log.info("vehicle %d answered the resent last item with %s; verifying by download",
                  self.endpoints.target_system, error)  # fmt: skip
         self.state = UploadState.VERIFYING
         self._pending_error = error
-        self._verify = MissionDownload(self.endpoints)
+        self._verify = MissionDownload(self.endpoints, self.mission_type)
         return self._verify.start(now)
 
     def _verify_step(self, out: list) -> list:
@@ -213,7 +215,7 @@ class MissionUpload(Transfer):
         if not dl.done:
             return out
         self.resends += dl.resends
-        if dl.ok and _same_mission(self.items, dl.items):
+        if dl.ok and _same_items(self.items, dl.items, skip_home=self.mission_type == MISSION_TYPE):
             self.state = UploadState.DONE
             self.verified = True
             return out
@@ -228,10 +230,11 @@ class MissionUpload(Transfer):
     def _count_msg(self):
         ep = self.endpoints
         return mavlink.MAVLink_mission_count_message(
-            ep.target_system, ep.target_component, len(self.items), MISSION_TYPE
+            ep.target_system, ep.target_component, len(self.items), self.mission_type
         )
 
 
-def _same_mission(sent: Sequence[MissionItem], held: Sequence[MissionItem]) -> bool:
-    """Whether the vehicle holds the mission sent; item 0 is skipped (ArduPilot writes home there)."""
-    return len(sent) == len(held) and all(a.matches(b) for a, b in zip(sent[1:], held[1:]))
+def _same_items(sent: Sequence[MissionItem], held: Sequence[MissionItem], skip_home: bool) -> bool:
+    """Whether the vehicle holds the items sent; a mission's item 0 is skipped (ArduPilot writes home there)."""
+    first = 1 if skip_home else 0
+    return len(sent) == len(held) and all(a.matches(b) for a, b in zip(sent[first:], held[first:]))
