@@ -276,6 +276,7 @@ class CompanionConfig:
     position_timeout_s: float = 120.0
     release_after_s: float = 30.0
     max_replans_per_min: int = 30
+    fence_poll_s: float = 10.0  # the vehicle's geofence is downloaded again this often (0: only on changes)
 
 
 @dataclass(frozen=True)
@@ -288,6 +289,12 @@ class FleetConfig:
     companion: CompanionConfig
     zenoh: ZenohConfig
     fish: tuple[FishConfig, ...]
+
+    def chart_grid(self):
+        """The chart's blocked cells on the grid (`companion.charts.load_chart`), None without a chart."""
+        from companion.charts import load_chart
+
+        return load_chart(self.chart, self.grid) if self.chart is not None else None
 
     def select(self, ids) -> FleetConfig:
         """The same config restricted to the given fish ids (``--fish``)."""
@@ -334,6 +341,7 @@ def _parse_companion(t: Table) -> CompanionConfig:
         position_timeout_s=c.float("position_timeout_s", d.position_timeout_s, lo=1.0),
         release_after_s=c.float("release_after_s", d.release_after_s, lo=0.0),
         max_replans_per_min=c.int("max_replans_per_min", d.max_replans_per_min, lo=1),
+        fence_poll_s=c.float("fence_poll_s", d.fence_poll_s, lo=0.0),
     )
 
 
@@ -423,12 +431,11 @@ def read_key(t: Table, key: str, exact_len: int | None = None, min_len: int = 1)
 
 
 def _check_chart(g: Table, chart: Path, grid: GridSpec) -> None:
-    """The chart must be a readable map of exactly the grid's size."""
-    from companion.grid import MapFormatError, load_map
+    """The chart must be a readable map of exactly the grid's size, or a readable area file."""
+    from companion.charts import load_chart
+    from companion.grid import MapFormatError
 
     try:
-        shape = load_map(chart).shape
-    except MapFormatError as exc:
+        load_chart(chart, grid)
+    except MapFormatError as exc:  # ChartError too
         raise g.error("chart", str(exc)) from None
-    if shape != grid.shape:
-        raise g.error("chart", f"map {str(chart)!r} is {shape[0]} x {shape[1]}, the grid is {grid.rows} x {grid.cols}")

@@ -25,7 +25,6 @@ from companion import bus as busmod
 from companion.agent.executor import FishAgent
 from companion.config import ConfigError, FleetConfig, load_fleet
 from companion.fleet import FleetState
-from companion.grid import load_map
 from companion.planner import plan_path
 
 log = logging.getLogger("shoal.companion")
@@ -37,7 +36,7 @@ class Companion:
     def __init__(self, cfg: FleetConfig, use_bus: bool = True, priorities: dict[int, int] | None = None):
         """``priorities``: of the whole fleet, when ``cfg`` is a ``--fish`` selection of it."""
         self.cfg = cfg
-        chart = load_map(cfg.chart) if cfg.chart else None  # checked against the grid by load_fleet
+        chart = cfg.chart_grid()  # checked against the grid by load_fleet
         plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # load the numba kernels now
         if priorities is None:
             priorities = {f.id: f.priority for f in cfg.fish}

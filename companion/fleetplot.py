@@ -73,9 +73,7 @@ def tracks_from_log(log_path: Path, cell_m: float) -> dict[int, list[tuple[float
 
 def plot_fleet_snapshot(view, cfg, out) -> Path:
     """The monitor's picture: chart, reported obstacles, each fish's latest plan and position."""
-    from companion.grid import load_map
-
-    chart = load_map(cfg.chart).astype(float) if cfg.chart else np.zeros(cfg.grid.shape)
+    chart = cfg.chart_grid().astype(float) if cfg.chart else np.zeros(cfg.grid.shape)
     fig, ax = plt.subplots(figsize=(7, 7))
     _base(ax, chart, f"fleet {cfg.fleet}")
     if view.obstacles:

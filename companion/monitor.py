@@ -24,6 +24,7 @@ import zenoh
 
 from companion import bus as busmod
 from companion.config import ConfigError, load_fleet
+from companion.missionfile import export_plans
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON line per message")
     ap.add_argument("--map", action="store_true", help="draw a character map of the grid")
     ap.add_argument("--png", help="write a snapshot image on exit")
+    ap.add_argument("--export", metavar="DIR",
+                    help="write each fish's current plan as DIR/fish-<id>.plan (QGroundControl) and .waypoints (MAVProxy)")
     ap.add_argument("--duration", type=float, help="stop after this many seconds")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s", stream=sys.stderr)
@@ -153,6 +156,7 @@ def _watch(b: busmod.Bus, cfg, args, stop: threading.Event) -> int:
             print(json.dumps({"key": busmod.key(b.fleet, plan["fish"], "plan"), "via": "query", **plan}), flush=True)
     t_end = time.monotonic() + args.duration if args.duration else None
     last_draw = 0.0
+    exported: dict[int, int] = {}  # fish -> seq of the plan last written with --export
     while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
         try:
             msg = b.inbox.get(timeout=0.2)
@@ -162,6 +166,8 @@ def _watch(b: busmod.Bus, cfg, args, stop: threading.Event) -> int:
             view.apply(msg)
             if args.json:
                 print(json.dumps({"key": busmod.key(b.fleet, msg.fish, msg.topic), **(msg.data or {})}), flush=True)
+        if args.export:
+            export_plans({f: v.plan for f, v in view.fish.items() if v.plan}, args.export, exported)
         if not args.json and time.monotonic() - last_draw >= REFRESH_S:
             last_draw = time.monotonic()
             _draw(view, b, cfg, args.map)
@@ -176,10 +182,7 @@ def _watch(b: busmod.Bus, cfg, args, stop: threading.Event) -> int:
 def _draw(view: FleetView, b: busmod.Bus, cfg, with_map: bool) -> None:
     out = ["\x1b[H\x1b[2J" if sys.stdout.isatty() else "", f"fleet {b.fleet}", view.table(b.rejected)]
     if with_map and cfg is not None:
-        from companion.grid import load_map
-
-        chart = load_map(cfg.chart) if cfg.chart else None
-        out.append(view.char_map(cfg.grid.rows, cfg.grid.cols, chart))
+        out.append(view.char_map(cfg.grid.rows, cfg.grid.cols, cfg.chart_grid()))
     print("\n".join(out), flush=True)
 
 

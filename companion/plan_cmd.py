@@ -1,4 +1,11 @@
-"""``shoal plan``: plan one path on a map file and print it (JSON or a short summary).
+"""``shoal plan``: plan one path on a map file and print it (JSON or a short summary), or write it as mission files.
+
+With ``--config FLEET`` the grid (size, cell, origin, depth) comes from a fleet
+config, so the map may also be a GeoJSON or QGroundControl ``.plan`` chart
+(`companion.charts`; the config's ``[grid] chart`` when ``--map`` is not
+given); ``--fish ID`` takes that fish's goal; ``--qgc OUT.plan`` and
+``--waypoints OUT.waypoints`` write the route as the mission the companion
+would upload (`companion.missionfile`; the start cell stands in for home).
 
 Exit codes: 0 a path was found, 1 no path, 2 bad input. Bad
 input is reported as one line on stderr that names the file, field or value
@@ -23,8 +30,11 @@ import sys
 
 import numpy as np
 
-from companion.config import PlannerConfig
+from companion.charts import is_area_file, load_chart
+from companion.config import FleetConfig, PlannerConfig, load_fleet
 from companion.grid import Cell, MapFormatError, load_map
+from companion.mavlink.mission import waypoint_items
+from companion.missionfile import write_mission_files
 from companion.planner import PlanResult, plan_path
 
 EXIT_OK = 0
@@ -52,9 +62,15 @@ def parse_cell(text: str, option: str) -> Cell:
 def build_parser() -> argparse.ArgumentParser:
     d = PlannerConfig()
     p = argparse.ArgumentParser(prog=PROG, description="Plan one path on a map file with the adaptive ACO (or A*).")
-    p.add_argument("--map", required=True, help="MovingAI .map or .npy boolean array (True = blocked)")
+    p.add_argument("--map", help="MovingAI .map or .npy boolean array (True = blocked); with --config also "
+                                 ".geojson or QGroundControl .plan (default: the config's [grid] chart)")
+    p.add_argument("--config", metavar="FLEET", help="fleet config: the grid, and the fish of --fish")
+    p.add_argument("--fish", type=int, metavar="ID", help="plan for this fish of --config (its goal)")
     p.add_argument("--start", required=True, help="start cell R,C (0-based, row 0 = north)")
-    p.add_argument("--goal", required=True, help="goal cell R,C")
+    p.add_argument("--goal", help="goal cell R,C (default: the goal of --fish)")
+    p.add_argument("--qgc", metavar="OUT.plan", help="write the route as a QGroundControl plan file (needs --config)")
+    p.add_argument("--waypoints", metavar="OUT.waypoints",
+                   help="write the route as a QGC WPL 110 file, for MAVProxy's wp load (needs --config)")
     p.add_argument("--algorithm", choices=("aco", "astar"), default=d.algorithm)
     p.add_argument("--ants", type=int, default=d.ants, help="colony size m (default %(default)s)")
     p.add_argument("--iterations", type=int, default=d.iterations, help="cycles Nmax (default %(default)s)")
@@ -76,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        grid, start, goal = _read_inputs(args)
+        cfg, grid, start, goal = _read_inputs(args)
         result, other = _plan(args, grid, start, goal)
     except (PlanInputError, MapFormatError) as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
@@ -91,6 +107,14 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out))
     else:
         print(summary(args.map, grid, result, other))
+    if result.ok and (args.qgc or args.waypoints):
+        try:
+            items = waypoint_items([cfg.grid.cell_latlon(c) for c in result.waypoints], cfg.grid.cell_latlon(start),
+                                   cfg.grid.depth_m)
+            write_mission_files(items, args.qgc, args.waypoints)
+        except OSError as exc:
+            print(f"{PROG}: cannot write {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     if args.plot:
         from companion import plot  # matplotlib only when a figure is asked for
 
@@ -102,10 +126,16 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK if result.ok else EXIT_NO_PATH
 
 
-def _read_inputs(args) -> tuple[np.ndarray, Cell, Cell]:
+def _read_inputs(args) -> tuple[FleetConfig | None, np.ndarray, Cell, Cell]:
+    cfg = load_fleet(args.config) if args.config else None
     start = parse_cell(args.start, "--start")
-    goal = parse_cell(args.goal, "--goal")
-    grid = load_map(args.map)
+    goal = parse_cell(args.goal, "--goal") if args.goal else _fish_goal(args, cfg)
+    args.map = args.map or (str(cfg.chart) if cfg is not None and cfg.chart is not None else None)
+    if args.map is None:
+        raise PlanInputError("--map is required (or a --config whose [grid] has a chart)")
+    if cfg is None and (args.qgc or args.waypoints or is_area_file(args.map)):
+        raise PlanInputError("--qgc, --waypoints and GeoJSON or .plan maps need --config (the grid's position)")
+    grid = load_chart(args.map, cfg.grid) if cfg is not None else load_map(args.map)
     rows, cols = grid.shape
     for option, (r, c) in (("--start", start), ("--goal", goal)):
         if not (0 <= r < rows and 0 <= c < cols):
@@ -114,7 +144,18 @@ def _read_inputs(args) -> tuple[np.ndarray, Cell, Cell]:
             raise PlanInputError(f"{option} {r},{c} is a blocked cell of {args.map}")
     if args.compare and args.algorithm != "aco":
         raise PlanInputError("--compare compares adaptive with basic ACO; it needs --algorithm aco")
-    return grid, start, goal
+    return cfg, grid, start, goal
+
+
+def _fish_goal(args, cfg: FleetConfig | None) -> Cell:
+    if args.fish is None:
+        raise PlanInputError("--goal is required (or --fish ID with --config)")
+    if cfg is None:
+        raise PlanInputError("--fish needs --config")
+    fish = next((f for f in cfg.fish if f.id == args.fish), None)
+    if fish is None:
+        raise PlanInputError(f"--fish {args.fish}: no such fish in {cfg.source}")
+    return fish.goal
 
 
 def _plan(args, grid, start, goal) -> tuple[PlanResult, PlanResult | None]:

@@ -207,6 +207,7 @@ class WorldView:
             raise ValueError(f"chart is {chart.shape[0]} x {chart.shape[1]}, the grid is {spec.rows} x {spec.cols}")
         self.spec = spec
         self.chart = np.zeros(spec.shape, bool) if chart is None else np.asarray(chart, bool).copy()
+        self._given_chart = self.chart.copy()  # the chart without the vehicle's fence (`set_fence`)
         self.logodds = np.zeros(spec.shape)
         self._blocked = self.chart.copy()
         self.seen_at: dict[Cell, float] = {}  # uncharted cell -> when it last became blocked
@@ -350,6 +351,34 @@ class WorldView:
             if any(lo <= t_out and hi >= t_in for lo, hi in held.get(tuple(cells[k]), ())):
                 return tuple(cells[k])
         return None
+
+    def set_fence(self, fence: np.ndarray) -> Change:
+        """Chart the cells the vehicle's geofence blocks, in place of those of the fence charted before.
+
+        A fence is static truth the operator gave, like the chart: its cells are
+        blocked whatever the sonar says (and its changes are not motion). A cell
+        that a fence no longer holds is free again unless the sonar's evidence
+        blocks it.
+
+        >>> w = WorldView(GridSpec(1, 3, 1.0, 0.0, 0.0))
+        >>> sorted(w.set_fence(np.array([[True, True, False]])).blocked)
+        [(0, 0), (0, 1)]
+        >>> ch = w.set_fence(np.array([[False, True, True]]))
+        >>> sorted(ch.blocked), sorted(ch.cleared), w.blocked.tolist()
+        ([(0, 2)], [(0, 0)], [[False, True, True]])
+        """
+        if fence.shape != self.spec.shape:
+            raise ValueError(f"fence is {fence.shape[0]} x {fence.shape[1]}, the grid is {self.spec.rows} x {self.spec.cols}")
+        chart = self._given_chart | fence
+        freed = self.chart & ~chart
+        before = self._blocked
+        self.chart = chart
+        self._blocked = chart | np.where(freed, self.logodds >= BLOCKED_AT, before & ~freed)
+        rr, cc = np.nonzero(self._blocked != before)
+        change = Change()
+        for r, c in zip(rr.tolist(), cc.tolist()):
+            (change.blocked if self._blocked[r, c] else change.cleared).add((r, c))
+        return change
 
     def sonar_blocked(self) -> set[Cell]:
         """Cells blocked by evidence that the chart does not have."""

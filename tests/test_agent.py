@@ -37,6 +37,7 @@ algorithm = "astar"
 [companion]
 replan_debounce_s = 0.1
 max_replans_per_min = 4
+fence_poll_s = 0.0
 [[fish]]
 id = 1
 connection = "tcp:127.0.0.1:1"
@@ -61,6 +62,7 @@ class Fish:
         self.rc = (0.5, 0.5)
         self.armed, self.mode, self.lost = True, MODE_AUTO, False
         self.last_reached = None
+        self.fence = ()  # the vehicle's geofence items
 
     def view(self) -> ev.VehicleView:
         spec = self.cfg.grid
@@ -89,6 +91,8 @@ class Fish:
         if isinstance(action, ev.Stop):
             self.mode = MODE_POSHOLD
             return ev.Stopped(self.view(), action, None)
+        if isinstance(action, ev.DownloadFence):
+            return ev.FenceDownloaded(self.view(), tuple(self.fence), None)
         if isinstance(action, ev.PublishPlan) and not action.repeat:
             self.fleet.update_plan(action.plan)
         return None
@@ -107,7 +111,8 @@ class Fish:
         """Connect, plan the first route and start it (fish 2 once fish 1 has a plan)."""
         self.run(self.handle(ev.HeartbeatHeard))
         self.armed, self.mode = False, 0
-        assert self.run(self.handle(ev.PositionValid)) == []  # disarmed: nothing to resume
+        # disarmed: nothing to resume; the fence is read before the first plan
+        assert kinds(self.run(self.handle(ev.PositionValid))) == ["DownloadFence"]
         return self.run(self.handle(ev.ClockTick))
 
 

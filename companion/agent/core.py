@@ -11,8 +11,9 @@ States (`FishState`)::
 
 The core holds no socket, thread or clock: each event carries the vehicle as
 the link saw it and both clocks (`VehicleView`). Its parts: `Hazards` (the
-map, moving obstacles and other fish's plans), `Voyage` (planning, the
-mission, what is published), `FishMemory` (what they share). The rules live
+map, moving obstacles and other fish's plans), `Geofence` (the vehicle's fence
+on the chart), `Voyage` (planning, the mission, what is published),
+`FishMemory` (what they share). The rules live
 with their models: fleet rules in `companion.fleet`, moving obstacles in
 `companion.world`, the swept track in `companion.track`, replan timing in
 `companion.agent.replan`, planning fallbacks in `companion.agent.planning`.
@@ -27,6 +28,7 @@ import numpy as np
 
 from companion import bus
 from companion.agent import events as ev
+from companion.agent.geofence import Geofence
 from companion.agent.hazards import Hazards
 from companion.agent.memory import FishMemory, FishState
 from companion.agent.voyage import Voyage
@@ -63,6 +65,7 @@ class FishCore:
         self.world = WorldView(cfg.grid, chart)
         self.hazards = Hazards(cfg, self.mem, self.world, fleet)
         self.voyage = Voyage(cfg, self.mem, self.world, fleet)
+        self.geofence = Geofence(cfg, self.mem, self.world, self.hazards)
         self._before_lost = FishState.CONNECTING
         self.start_by: float | None = None  # monotonic: waiting to plan the first route until then at most
         h, v = self.hazards, self.voyage
@@ -72,7 +75,7 @@ class FishCore:
             ev.SonarReadings: h.on_sonar, ev.ObstaclesHeard: h.on_obstacles_heard, ev.PlanHeard: h.on_plan_heard,
             ev.ClockTick: self._on_clock, ev.PeriodicTick: self._on_periodic,
             ev.Planned: v.on_planned, ev.Uploaded: v.on_uploaded, ev.MissionStarted: v.on_started,
-            ev.Stopped: v.on_stopped,
+            ev.Stopped: v.on_stopped, ev.FenceDownloaded: self.geofence.on_downloaded,
         }
 
     @property
@@ -101,10 +104,11 @@ class FishCore:
         self.start_by = None
         own = self.fleet.latest_plan(self.mem.fish.id)
         self.mem.seq = max(self.mem.seq, own.seq if own else 0)
+        fence = self.geofence.first_read(e.view)  # charted before the mission is resumed or planned
         st = e.view.state
         if st.armed and st.custom_mode == MODE_AUTO:
-            return [ev.DownloadMission(RESUME_DOWNLOAD_S)]
-        return self._wait_to_start(e.view)
+            return fence + [ev.DownloadMission(RESUME_DOWNLOAD_S)]
+        return fence + self._wait_to_start(e.view)
 
     def _wait_to_start(self, view: ev.VehicleView) -> list:
         self.start_by = view.mono_s + START_WAIT_S
@@ -153,7 +157,7 @@ class FishCore:
         view = e.view
         if self.start_by is not None:
             self._check_start(view)
-        actions = []
+        actions = self.geofence.due(view)
         if self.mem.state == FishState.RUNNING:
             actions += self._check_progress(view)
             if self.mem.state == FishState.RUNNING:

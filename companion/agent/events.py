@@ -142,6 +142,15 @@ class MissionDownloaded:
     error: str | None
 
 
+@dataclass(frozen=True)
+class FenceDownloaded:
+    """Outcome of `DownloadFence`: the vehicle's geofence items, or why they could not be read."""
+
+    view: VehicleView
+    items: tuple[MissionItem, ...]
+    error: str | None
+
+
 # ---- actions --------------------------------------------------------------
 
 
@@ -184,6 +193,13 @@ class StartMission:
 @dataclass(frozen=True)
 class DownloadMission:
     """Download the vehicle's mission (-> `MissionDownloaded`)."""
+
+    timeout_s: float
+
+
+@dataclass(frozen=True)
+class DownloadFence:
+    """Download the vehicle's geofence (``MAV_MISSION_TYPE_FENCE``; -> `FenceDownloaded`)."""
 
     timeout_s: float
 

@@ -47,6 +47,7 @@ class FishAgent:
         self._do = {
             ev.Stop: self._stop, ev.PlanRoute: self._plan, ev.Upload: self._upload,
             ev.StartMission: self._start_mission, ev.DownloadMission: self._download,
+            ev.DownloadFence: self._download_fence,
             ev.PublishPlan: self._publish_plan, ev.PublishPose: self._publish_pose,
             ev.PublishObstacles: self._publish_obstacles, ev.PublishStatus: self._publish_status,
         }
@@ -165,6 +166,13 @@ class FishAgent:
         except (LinkError, MissionDownloadError) as exc:
             return ev.MissionDownloaded(self.view(), (), str(exc))
         return ev.MissionDownloaded(self.view(), tuple(items), None)
+
+    def _download_fence(self, a: ev.DownloadFence) -> ev.FenceDownloaded:
+        try:
+            items = self.link.download_fence(timeout_s=a.timeout_s)
+        except (LinkError, MissionDownloadError) as exc:
+            return ev.FenceDownloaded(self.view(), (), str(exc))
+        return ev.FenceDownloaded(self.view(), tuple(items), None)
 
     # ---- the fleet ---------------------------------------------------------
 

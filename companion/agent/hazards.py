@@ -77,7 +77,7 @@ class Hazards:
             total.cleared |= ch.cleared
         if not total:
             return []
-        actions = self._on_map_change(e.view, total, source="sonar")
+        actions = self.on_map_change(e.view, total, source="sonar")
         return actions + [ev.PublishObstacles(frozenset(total.blocked), frozenset(total.cleared))]
 
     def on_obstacles_heard(self, e: ev.ObstaclesHeard) -> list:
@@ -86,9 +86,9 @@ class Hazards:
         report = e.report
         ch = self.world.add_reported(report["cells"], {self.mem.cell(e.view)}, now=e.view.fleet_s,
                                      cleared=report.get("cleared", ()))
-        return self._on_map_change(e.view, ch, source=f"fish {report['fish']}") if ch else []
+        return self.on_map_change(e.view, ch, source=f"fish {report['fish']}") if ch else []
 
-    def _on_map_change(self, view: ev.VehicleView, change: Change, source: str) -> list:
+    def on_map_change(self, view: ev.VehicleView, change: Change, source: str) -> list:
         """Replan for new obstacles near the path; stop first for one close ahead."""
         if change.blocked:
             self.mem.log.info("%s: obstacle cells added %s", source, sorted(map(list, change.blocked)))

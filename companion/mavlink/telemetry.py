@@ -112,7 +112,7 @@ class Telemetry:
             "ATTITUDE": self._on_attitude,
             "HOME_POSITION": self._on_home,
             "SYSTEM_TIME": self._on_system_time,
-            "MISSION_CURRENT": lambda m, now: self.update(mission_current=m.seq),
+            "MISSION_CURRENT": lambda m, now: self.update(mission_current=m.seq, mission_total=m.total),
             "MISSION_ITEM_REACHED": lambda m, now: self.update(last_reached=m.seq),
             "OBSTACLE_DISTANCE": self._on_obstacle,
             "STATUSTEXT": lambda m, now: log.info("%s: STATUSTEXT %s", self.name, m.text),

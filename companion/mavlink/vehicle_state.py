@@ -85,6 +85,7 @@ class VehicleState:
     heading_time_s: float | None = None  # local monotonic time of the last ATTITUDE
     home: Home | None = None
     mission_current: int | None = None
+    mission_total: int | None = None  # MISSION_CURRENT.total: it changes when the mission is replaced
     last_reached: int | None = None
     last_heard: float | None = None
 
