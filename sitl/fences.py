@@ -44,6 +44,7 @@ class FenceServer(MissionServer):
                  upload_timeout_s: float = UPLOAD_TIMEOUT_S, items: tuple[MissionItem, ...] = ()):
         super().__init__(sysid, compid, None, area, request_int, max_items, upload_timeout_s)
         self.items = tuple(items)
+        self.current_seq = -1  # a fence has no current item: every item downloads with current 0
 
     def _check(self, msg) -> tuple[int, MissionItem | None]:
         if msg.frame not in FENCE_FRAMES:

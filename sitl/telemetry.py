@@ -56,7 +56,8 @@ def heartbeat(v: Vehicle):
 def sys_status(v: Vehicle):
     sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
                | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS)
-    health = sensors | (M.MAV_SYS_STATUS_AHRS if v.ekf_ready else 0)
+    # never breached (the emulator does not enforce a fence): ground stations warn of a breach without the bit
+    health = sensors | M.MAV_SYS_STATUS_GEOFENCE | (M.MAV_SYS_STATUS_AHRS if v.ekf_ready else 0)
     return M.MAVLink_sys_status_message(sensors | M.MAV_SYS_STATUS_AHRS, sensors | M.MAV_SYS_STATUS_AHRS, health,
                                         100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
 
