@@ -13,16 +13,17 @@ into the blocked cells of a `companion.grid.GridSpec`:
 * with inclusion areas, a cell is blocked unless it lies wholly inside every
   one of them (ArduPilot breaches the fence outside any inclusion area, so
   the water a fish may use is their intersection);
-* "positive area" and "wholly inside" allow `COVER_EPS` (a millionth of a
-  cell, a square millimetre for 1 m cells): the lat/lon <-> metres round
-  trip moves an edge drawn on a grid line by far less, and must not decide.
+* both rules look at the cell less a margin of `EDGE_TOLERANCE_M` (1 cm) along
+  its edges: a MAVLink fence carries positions to 1e-7 degree (about 1 cm), so
+  a vertex an operator put on a grid line comes back up to half a centimetre
+  off it, and that must not block the cells next to the line.
 
 Geometry is done by shapely on the local tangent plane of the grid
 (`GridSpec.latlon_to_ne`, the one lat/lon <-> metres conversion), in cell
-units: x = column, y = row. Polygons are intersected with each cell's square;
-circles (radius in metres) are compared with the distance from their centre to
-the square (covers part of it: nearest point nearer than the radius) and to
-its farthest corner (holds all of it).
+units: x = column, y = row. Polygons are intersected with each cell's square
+(less the margin); circles (radius in metres) are compared with the distance
+from their centre to that square (covers part of it: its nearest point is
+nearer than the radius) and to its farthest corner (holds all of it).
 
 Examples
 --------
@@ -44,8 +45,10 @@ import shapely
 
 from companion.grid import GridSpec
 
-COVER_EPS = 1e-6
-"""Share of a cell (area) or of its side (distance) below which an overlap does not count."""
+EDGE_TOLERANCE_M = 0.01
+"""An area must reach this far past a cell's edge to count in the cell (the resolution of MAVLink positions)."""
+AREA_EPS = 1e-12
+"""Overlaps smaller than this (cells squared) are rounding, not area."""
 
 LatLon = tuple[float, float]
 
@@ -148,7 +151,8 @@ def rasterise(areas: Iterable[Area], spec: GridSpec) -> np.ndarray:
     rows, cols = spec.shape
     rr, cc = np.mgrid[0:rows, 0:cols]
     r0, c0 = rr.ravel().astype(float), cc.ravel().astype(float)
-    cells = shapely.box(c0, r0, c0 + 1.0, r0 + 1.0)  # x = column, y = row
+    t = min(EDGE_TOLERANCE_M / spec.cell_m, 0.25)
+    cells = shapely.box(c0 + t, r0 + t, c0 + 1.0 - t, r0 + 1.0 - t)  # x = column, y = row
     blocked = np.zeros(rows * cols, bool)
     for area in areas:
         if area.inclusion:
@@ -175,10 +179,10 @@ def _covers(area: Area, cells, spec: GridSpec) -> np.ndarray:
     """Whether the area overlaps each cell with positive area."""
     shape = _shape(area, spec)
     if area.is_circle:
-        return shapely.distance(cells, shape) < area.radius_m / spec.cell_m - COVER_EPS
+        return shapely.distance(cells, shape) < area.radius_m / spec.cell_m
     near = shapely.intersects(cells, shape)
     out = np.zeros(len(cells), bool)
-    out[near] = shapely.area(shapely.intersection(cells[near], shape)) > COVER_EPS
+    out[near] = shapely.area(shapely.intersection(cells[near], shape)) > AREA_EPS
     return out
 
 
@@ -187,5 +191,5 @@ def _holds(area: Area, cells, spec: GridSpec) -> np.ndarray:
     shape = _shape(area, spec)
     if area.is_circle:
         # the discrete Hausdorff distance from a square's corners to a point is its farthest corner
-        return shapely.hausdorff_distance(cells, shape) <= area.radius_m / spec.cell_m + COVER_EPS
-    return shapely.area(shapely.difference(cells, shape)) <= COVER_EPS
+        return shapely.hausdorff_distance(cells, shape) <= area.radius_m / spec.cell_m
+    return shapely.area(shapely.difference(cells, shape)) <= AREA_EPS

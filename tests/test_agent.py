@@ -14,6 +14,8 @@ from companion.agent import events as ev
 from companion.agent.core import FishCore, FishState
 from companion.agent.planning import plan_route
 from companion.agent.replan import URGENT_REPLAN_FACTOR, ReplanScheduler
+from companion.areas import Area
+from companion.fence import fence_items
 from companion.bus import Plan
 from companion.config import load_fleet
 from companion.fleet import FleetState
@@ -63,6 +65,7 @@ class Fish:
         self.armed, self.mode, self.lost = True, MODE_AUTO, False
         self.last_reached = None
         self.fence = ()  # the vehicle's geofence items
+        self.mission_total = None  # MISSION_CURRENT.total
 
     def view(self) -> ev.VehicleView:
         spec = self.cfg.grid
@@ -71,7 +74,7 @@ class Fish:
             sysid=1, heartbeat=Heartbeat(self.t, self.armed, 0, self.mode, 4, 12),
             position=GlobalPosition(self.t, lat, lon, 2.0, -2.0, 90.0, 0.0, 0.8, 0.0),
             heading_deg=90.0, home=Home(0.0, spec.origin_lat, spec.origin_lon, 0.0),
-            mission_current=None, last_reached=self.last_reached)
+            mission_current=None, mission_total=self.mission_total, last_reached=self.last_reached)
         return ev.VehicleView(100.0 + self.t, T0 + self.t, st, self.lost, 1.0)
 
     def handle(self, event_type, *args) -> list:
@@ -351,3 +354,84 @@ def test_through_the_core_a_deferred_replan_plans_nothing(tmp_path):
     f.core.mem.replan.request("running late", f.view().mono_s, delay_s=0.0)
     assert f.handle(ev.ClockTick) == []
     assert f.core.mem.replan.due == pytest.approx(100.0 + 5.0 + 1.1)
+
+
+# ---- the vehicle's geofence -------------------------------------------------
+
+
+def exclusion(f: Fish, corners) -> list:
+    """Fence items of an exclusion polygon through grid points (row, col)."""
+    spec = f.cfg.grid
+    return fence_items([Area.polygon([spec.ne_to_latlon(-r, c) for r, c in corners], inclusion=False)])
+
+
+FENCED = {(0, 4), (0, 5), (1, 4), (1, 5)}  # the cells of the square from grid point (0, 4) to (2, 6)
+
+
+def test_a_fence_across_the_route_is_charted_shared_and_planned_round(tmp_path):
+    f = Fish(tmp_path)
+    f.set_off()
+    f.fence = exclusion(f, [(0, 4), (0, 6), (2, 6), (2, 4)])
+    f.t = 0.5
+    done = f.run(f.handle(ev.FenceDownloaded, tuple(f.fence), None))
+    assert kinds(done) == ["PublishObstacles"] and done[0].blocked == FENCED and done[0].cleared == frozenset()
+    assert {(int(r), int(c)) for r, c in zip(*f.core.world.blocked.nonzero())} == FENCED
+    assert f.core.mem.replan.due is not None
+    f.t, f.rc = 0.7, (0.5, 0.5 + 0.7 * 0.8)  # on schedule
+    done = f.run(f.handle(ev.ClockTick))
+    assert kinds(done) == ["PlanRoute", "Upload", "StartMission", "PublishPlan", "PublishStatus"]
+    plan = done[3].plan
+    assert plan.cells[-1] == (0, 9) and not FENCED & set(plan.cells)
+    # the same fence read again changes nothing; a fence removed frees the cells for the fleet
+    assert f.run(f.handle(ev.FenceDownloaded, tuple(f.fence), None)) == []
+    (freed,) = [a for a in f.run(f.handle(ev.FenceDownloaded, (), None)) if isinstance(a, ev.PublishObstacles)]
+    assert freed.cleared == FENCED and not f.core.world.blocked.any()
+
+
+def bad_fence(f: Fish, kind: str) -> list:
+    """A fence that breaks one rule: a triangle or a circle off the route, spoilt."""
+    tri = exclusion(f, [(5, 1), (5, 3), (7, 3)])
+    circle = fence_items([Area.circle(f.cfg.grid.cell_latlon((6, 6)), 1.0, inclusion=False)])
+    if kind == "two vertices":
+        return tri[:2]
+    if kind == "counts disagree":
+        return [tri[0], dict_replace(tri[1], param1=4.0), tri[2]]
+    if kind == "off the globe":
+        return [dict_replace(i, x=910_000_000) for i in tri]
+    return [dict_replace(circle[0], param1=-1.0)]
+
+
+@pytest.mark.parametrize("kind, line", [
+    ("two vertices", "fence item 0: polygon of 3 vertices has only 2 items left in the fence"),
+    ("counts disagree", "fence item 0: vertex 1 of a 3-vertex polygon is item 1 with command 5002 and vertex count 4"),
+    ("off the globe", "fence item 0: latitude 91.0 is not in [-90, 90]"),
+    ("negative radius", "fence item 0: circle radius -1.0 m is not a positive number"),
+])
+def test_bad_fence_items_are_refused_with_a_log_line_and_leave_the_map(tmp_path, caplog, kind, line):
+    f = Fish(tmp_path)
+    f.set_off()
+    f.run(f.handle(ev.FenceDownloaded, tuple(exclusion(f, [(0, 4), (0, 6), (2, 6), (2, 4)])), None))
+    before = f.core.world.blocked.copy()
+    items = tuple(bad_fence(f, kind))
+    with caplog.at_level("ERROR", logger="shoal.companion"):
+        assert f.run(f.handle(ev.FenceDownloaded, items, None)) == []
+        assert f.run(f.handle(ev.FenceDownloaded, items, None)) == []  # read again: refused without a new line
+    refused = [r.getMessage() for r in caplog.records if "fence refused" in r.getMessage()]
+    assert len(refused) == 1 and refused[0].startswith("fish 1: vehicle's fence refused") and line in refused[0]
+    assert (f.core.world.blocked == before).all()
+
+
+def dict_replace(item, **changes):
+    return type(item)(**{**vars(item), **changes})
+
+
+def test_the_fence_is_read_again_when_the_vehicle_reports_another_mission(tmp_path, caplog):
+    f = Fish(tmp_path)
+    f.mission_total = 3
+    f.set_off()
+    assert "DownloadFence" not in kinds(f.run(f.handle(ev.ClockTick)))  # no poll period here (fence_poll_s 0)
+    f.mission_total = 5  # another mission: ground stations upload mission and fence together
+    assert "DownloadFence" in kinds(f.run(f.handle(ev.ClockTick)))
+    with caplog.at_level("WARNING", logger="shoal.companion"):
+        assert f.run(f.handle(ev.FenceDownloaded, (), "fish 1: fence download failed: timeout")) == []
+    assert "cannot download the vehicle's fence (fish 1: fence download failed: timeout)" in caplog.text
