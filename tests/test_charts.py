@@ -3,7 +3,8 @@
 The grid: 10 x 10 cells of 1 m. Areas are drawn through grid points given as
 (row, col) and converted with the grid's own lat/lon conversion, so each
 expected cell follows from the rule (an exclusion area blocks a cell it covers
-with positive area; with inclusion areas, a cell not wholly inside is blocked):
+with positive area; with inclusion areas, a cell not wholly inside is blocked;
+the 1 cm edge tolerance of `companion.areas` changes none of the cells below):
 
 * the triangle (1, 1), (1, 7), (7, 1): its legs run along row line 1 and column
   line 1 (touching the cells of row 0 and column 0 only on a line: free), its
