@@ -104,6 +104,7 @@ def test_a_fence_uploaded_by_mavproxy_is_planned_round_and_left_intact(tmp_path)
         assert comp.stop() == 0
         assert sitl.stop() == 0
     log = comp.output()
+    (tmp_path / "companion.log").write_text(log)  # kept with the test's tmp_path, for a failure's post-mortem
     fence_at = log.index("fence of 4 items")
     assert "replan: " in log[fence_at:] and "uploaded" in log[fence_at:]  # the companion uploaded after the fence
     truth = json.loads(summary.read_text())["fish"]["1"]
