@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 from pathlib import Path
 
 import pytest
 from e2e import PAIR_SPEEDUP, PLANNER
-from procs import ROOT, free_port_base, launch, python_module
+from procs import free_port, free_port_base, launch, python_module
 
 from companion.areas import Area, rasterise
 from companion.charts import load_chart
@@ -32,11 +31,9 @@ from companion.mavlink.link import VehicleLink
 from companion.mavlink.mission import waypoint_items
 from companion.missionfile import waypoints_text
 
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(shutil.which("mavproxy.py") is None and
-                                                   not (Path(python_module("x")[0]).parent / "mavproxy.py").exists(),
+MAVPROXY = Path(python_module("x")[0]).parent / "mavproxy.py"  # installed next to this interpreter by .[test]
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(not MAVPROXY.exists(),
                                                    reason="mavproxy.py is not installed (pip install .[test])")]
-
-MAVPROXY = str(Path(python_module("x")[0]).parent / "mavproxy.py")
 MAVPROXY_READY_S = 30.0
 
 
@@ -50,7 +47,7 @@ def latlon(g: GridSpec, rc) -> tuple[float, float]:
 
 def mavproxy(procs, port: int, command: str, done: str, name: str, count: int = 1):
     """``mavproxy.py`` on the fish's port running ``command``; wait for ``count`` lines with ``done``, then stop it."""
-    child = procs.start(name, [MAVPROXY, "--master", f"tcp:127.0.0.1:{port}", "--target-system", "1",
+    child = procs.start(name, [str(MAVPROXY), "--master", f"tcp:127.0.0.1:{port}", "--target-system", "1",
                                "--target-component", "1", "--non-interactive", "--no-state",
                                "--default-modules", "fence,wp", "--cmd", command])
     child.wait_count(done, count, MAVPROXY_READY_S)
@@ -69,8 +66,6 @@ def truth_cells(tmp_path: Path, fish: int) -> set[tuple[int, int]]:
 
 
 def fleet_text(fleet: str, rows: int, cols: int, goals, base: int, chart: Path | None = None) -> str:
-    from procs import free_port
-
     text = fleet_toml(fleet, rows, cols, goals, base, f"tcp/127.0.0.1:{free_port()}", chart=chart, planner=PLANNER)
     return text + "\n[companion]\nfence_poll_s = 1.0\n"
 
