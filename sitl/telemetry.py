@@ -56,7 +56,8 @@ def heartbeat(v: Vehicle):
 def sys_status(v: Vehicle):
     sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
                | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS)
-    health = sensors | (M.MAV_SYS_STATUS_AHRS if v.ekf_ready else 0)
+    # never breached (the emulator does not enforce a fence): ground stations warn of a breach without the bit
+    health = sensors | M.MAV_SYS_STATUS_GEOFENCE | (M.MAV_SYS_STATUS_AHRS if v.ekf_ready else 0)
     return M.MAVLink_sys_status_message(sensors | M.MAV_SYS_STATUS_AHRS, sensors | M.MAV_SYS_STATUS_AHRS, health,
                                         100, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
 
@@ -112,7 +113,7 @@ def obstacle_distance(v: Vehicle, obstacles: Callable[[], np.ndarray]):
 def autopilot_version(v: Vehicle):
     caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)  # ground stations ask
     return M.MAVLink_autopilot_version_message(caps, ARDUPILOT_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                0, 0, v.id, [0] * 18)
 
