@@ -121,7 +121,7 @@ class Scan:
 
 
 class SkippedScan(Exception):
-    """A ping that is valid but not to be mapped: taken while the vehicle turned too fast."""
+    """A ping that is valid but not to be mapped: taken before the first pose, or while turning too fast."""
 
 
 def deskew(reading, spec: GridSpec, clock_rate: float) -> tuple[Scan, float, float]:
@@ -135,14 +135,16 @@ def deskew(reading, spec: GridSpec, clock_rate: float) -> tuple[Scan, float, flo
     Raises
     ------
     BadScan
-        When the reading has no pose yet or its fields make no scan.
+        When its fields make no scan.
     SkippedScan
-        When it was taken while turning faster than `SONAR_MAX_YAW_RATE_DPS`:
-        the beams' bearings are too uncertain.
+        When the vehicle has sent no position or heading yet (a sonar pings from
+        power-on, before the EKF has an origin: nothing wrong with the ping), or
+        it was taken while turning faster than `SONAR_MAX_YAW_RATE_DPS`: the
+        beams' bearings are too uncertain.
     """
     pos = reading.position
     if pos is None or reading.heading_deg is None:
-        raise BadScan("no pose yet")
+        raise SkippedScan("no pose yet")
     scan = Scan.from_reading(reading)
     n, e = spec.latlon_to_ne(pos.lat, pos.lon)
     dt = max(0.0, reading.time_s - pos.time_s) * clock_rate  # vehicle seconds since the fix

@@ -68,7 +68,7 @@ class Hazards:
                 self.mem.log.debug("sonar message rejected: %s", exc)
                 continue
             except SkippedScan:
-                self.mem.sonar_skipped += 1  # the beams' bearings are too uncertain while turning fast
+                self.mem.sonar_skipped += 1  # before the first pose, or turning too fast: not bad input
                 continue
             if ignore is None:
                 ignore = self._ignore_cells()
