@@ -6,7 +6,10 @@ status line per fish, and ends when every fish has reached its goal or at
 ``--timeout``. Then it stops the children (also on Ctrl-C and on failure),
 prints a summary table from the emulator's ground truth, and writes under
 ``--out``: ``trajectories.png``, ``sitl-log.jsonl``, ``sitl-summary.json``,
-``plans.jsonl`` (every plan heard on the bus), ``companion.log``, ``sitl.log``.
+``plans.jsonl`` (every plan heard on the bus), ``companion.log``, ``sitl.log``,
+``fleet.mcap`` (what ``shoal monitor --mcap`` recorded: the Foxglove topics of
+`companion.foxglove`), ``truth.mcap`` (the emulator's ground truth, ``shoal
+sitl --mcap``) and ``monitor.log``.
 
 Exit code 0 only if every fish arrived (emulator's final cell = goal) with zero collisions.
 """
@@ -23,8 +26,13 @@ from pathlib import Path
 
 from companion import bus as busmod
 from companion.config import ConfigError, load_fleet
+from companion.fleetview import rejected_count
 from companion.grid import path_length
 from companion.launch import Launch
+
+# After every fish has arrived, the demo waits (at most this long, wall seconds) for a pose of each
+# one at rest at its goal, so that the monitor's recording ends with the fish where they stopped.
+SETTLE_S = 3.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=300.0, help="wall seconds before giving up (default 300)")
     ap.add_argument("--speedup", type=float, default=4.0, help="emulator speedup (default 4)")
     ap.add_argument("--out", default="demo-out", help="output directory (default demo-out/)")
+    ap.add_argument("--base-port", type=int, default=5760,
+                    help="the emulator's fish 1 port, as the config's connections expect (default 5760)")
     args = ap.parse_args(argv)
     try:
         from sitl.scenario import load_scenario
@@ -64,9 +74,10 @@ def main(argv: list[str] | None = None) -> int:
 def _run(cfg, scenario, args, out: Path, procs: Launch, interrupted: list) -> int:
     import zenoh
 
-    procs.emulator(args.scenario, speedup=args.speedup, truth_log=out / "sitl-log.jsonl",
-                   summary=out / "sitl-summary.json", log_path=out / "sitl.log")
+    procs.emulator(args.scenario, speedup=args.speedup, base_port=args.base_port, truth_log=out / "sitl-log.jsonl",
+                   summary=out / "sitl-summary.json", log_path=out / "sitl.log", mcap=out / "truth.mcap")
     procs.companion(args.config, log_path=out / "companion.log")
+    procs.monitor(args.config, mcap=out / "fleet.mcap", log_path=out / "monitor.log")
     endpoints = list(cfg.zenoh.listen or cfg.zenoh.connect)
     conf = busmod.zenoh_config("peer", (), endpoints, None)
     goals = {f.id: f.goal for f in cfg.fish}
@@ -75,22 +86,26 @@ def _run(cfg, scenario, args, out: Path, procs: Launch, interrupted: list) -> in
         b = busmod.Bus(session, cfg.fleet, cfg.zenoh.fleet_key)
         latest: dict[int, dict] = {}
         first: dict[int, dict] = {}
-        states: dict[int, str] = {}
+        statuses: dict[int, dict] = {}  # the latest status payload of each fish
+        settle_by, rested = None, set()
         while time.monotonic() - t0 < args.timeout and not interrupted:
-            _drain(b, latest, first, states, plans_file)
+            _drain(b, latest, first, statuses, plans_file, rested)
             if procs.exited():
-                raise RuntimeError(f"a child process exited early; see {out}/sitl.log and {out}/companion.log")
-            _progress(goals, latest, states, time.monotonic() - t0)
-            if all(latest.get(f, {}).get("status") == "reached" for f in goals):
+                raise RuntimeError(f"a child process exited early; see {out}/sitl.log, {out}/companion.log "
+                                   f"and {out}/monitor.log")
+            _progress(goals, latest, statuses, time.monotonic() - t0)
+            if settle_by is None and all(latest.get(f, {}).get("status") == "reached" for f in goals):
+                settle_by = time.monotonic() + SETTLE_S
+            if settle_by is not None and (time.monotonic() >= settle_by or rested >= set(goals)):
                 break
         b.close()
     sys.stderr.write("\n")
     elapsed = time.monotonic() - t0
     procs.stop()  # the emulator writes its summary as it stops
-    return _report(cfg, scenario, out, goals, latest, first, elapsed)
+    return _report(cfg, scenario, out, goals, latest, first, statuses, elapsed)
 
 
-def _drain(b, latest, first, states, plans_file) -> None:
+def _drain(b, latest, first, statuses, plans_file, rested: set) -> None:
     try:
         msg = b.inbox.get(timeout=0.25)
     except queue.Empty:
@@ -103,7 +118,9 @@ def _drain(b, latest, first, states, plans_file) -> None:
             if msg.data["status"] == "planned":
                 first.setdefault(msg.fish, msg.data)
         elif msg.topic == "status":
-            states[msg.fish] = msg.data.get("state", "?")
+            statuses[msg.fish] = msg.data
+        elif msg.topic == "pose" and msg.data.get("state") == "reached":
+            rested.add(msg.fish)
         try:
             msg = b.inbox.get_nowait()
         except queue.Empty:
@@ -113,12 +130,13 @@ def _drain(b, latest, first, states, plans_file) -> None:
 _last_line = [""]
 
 
-def _progress(goals, latest, states, elapsed: float) -> None:
+def _progress(goals, latest, statuses, elapsed: float) -> None:
     """One status line per fish state change (redrawn in place on a terminal)."""
     parts = []
     for fid in sorted(goals):
         p = latest.get(fid)
-        parts.append(f"fish {fid}: {states.get(fid, 'starting')}" + (f" ({p['replans']} replans)" if p else ""))
+        state = statuses.get(fid, {}).get("state", "starting")
+        parts.append(f"fish {fid}: {state}" + (f" ({p['replans']} replans)" if p else ""))
     line = " | ".join(parts)
     if line == _last_line[0]:
         return
@@ -130,7 +148,7 @@ def _progress(goals, latest, states, elapsed: float) -> None:
     sys.stderr.flush()
 
 
-def _report(cfg, scenario, out: Path, goals, latest, first, elapsed: float) -> int:
+def _report(cfg, scenario, out: Path, goals, latest, first, statuses, elapsed: float) -> int:
     from companion.fleetplot import plot_demo, tracks_from_log
 
     summary_path = out / "sitl-summary.json"
@@ -142,7 +160,7 @@ def _report(cfg, scenario, out: Path, goals, latest, first, elapsed: float) -> i
     print(f"\nshoal demo: {elapsed:.0f} s wall, {summary['sim_time_s']:.0f} s simulated, "
           f"{summary['collisions']} collisions")
     print(f"{'fish':>4} {'arrived':>8} {'final':>8} {'sim t(s)':>9} {'swum(m)':>8} {'planned(m)':>11} "
-          f"{'replans':>8} {'collisions':>10}")
+          f"{'replans':>8} {'collisions':>10} {'rejected':>8}")
     for fid in sorted(goals):
         s = summary["fish"].get(str(fid), {})
         arrived = tuple(s.get("final_cell", ())) == tuple(goals[fid])
@@ -152,16 +170,22 @@ def _report(cfg, scenario, out: Path, goals, latest, first, elapsed: float) -> i
         t_arr = latest.get(fid, {}).get("stamp", float("nan")) - (p0["stamp"] if p0 else float("nan"))
         replans = latest.get(fid, {}).get("replans", 0)
         print(f"{fid:>4} {'yes' if arrived else 'NO':>8} {str(s.get('final_cell')):>8} {t_arr:>9.1f} "
-              f"{s.get('distance_m', float('nan')):>8.1f} {planned:>11.1f} {replans:>8} {s.get('collisions', '?'):>10}")
+              f"{s.get('distance_m', float('nan')):>8.1f} {planned:>11.1f} {replans:>8} {s.get('collisions', '?'):>10} "
+              f"{_or_dash(rejected_count(statuses.get(fid))):>8}")
     png = plot_demo(
         scenario.chart, scenario.uncharted,
         [list(m.cells) for m in scenario.moving], tracks_from_log(out / "sitl-log.jsonl", cfg.grid.cell_m),
         {f.id: f.start for f in scenario.fish}, goals, out / "trajectories.png",
         f"shoal demo: {len(goals)} fish on {cfg.grid.rows} x {cfg.grid.cols}, adaptive ACO",
     )
-    print(f"wrote {png}, {out}/plans.jsonl, {out}/sitl-log.jsonl, {summary_path}")
+    print(f"wrote {png}, {out}/fleet.mcap, {out}/truth.mcap, {out}/plans.jsonl, {out}/sitl-log.jsonl, "
+          f"{summary_path}")
     print("demo OK: every fish arrived, no collisions" if ok else "demo FAILED: see the table above")
     return 0 if ok else 1
+
+
+def _or_dash(n: int | None) -> str:
+    return "-" if n is None else str(n)
 
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ STOP_TIMEOUT_S = 10.0
 KILL_TIMEOUT_S = 5.0
 SITL_READY = "shoal-sitl ready"
 COMPANION_READY = "companion ready"
+MONITOR_READY = "shoal monitor: watching"
 TAIL_LINES = 40  # of a child's output in a LaunchError
 ORIGIN = (33.8103, -118.3939)  # lat, lon of the north-west corner of the generated grids
 
@@ -214,10 +215,11 @@ class Launch:
 
     def emulator(self, scenario: Path | str, *, base_port: int | None = None, speedup: float | None = None,
                  summary: Path | None = None, truth_log: Path | None = None, log_path: Path | None = None,
-                 name: str = "emulator", env: dict | None = None) -> Child:
+                 name: str = "emulator", env: dict | None = None, mcap: Path | None = None) -> Child:
         """``python -m sitl`` on ``scenario``, ready when it prints `SITL_READY`."""
         args = ["--scenario", str(scenario)] + _options(("--base-port", base_port), ("--speedup", speedup),
-                                                        ("--summary", summary), ("--log", truth_log))
+                                                        ("--summary", summary), ("--log", truth_log),
+                                                        ("--mcap", mcap))
         return self.start(name, python_module("sitl", *args), log_path, ready=SITL_READY, env=env)
 
     def companion(self, config: Path | str, *, fish: Iterable[int] = (), log_path: Path | None = None,
@@ -226,6 +228,13 @@ class Launch:
         fish = [str(f) for f in fish]
         args = ["--config", str(config)] + (["--fish", *fish] if fish else [])
         return self.start(name, python_module("companion", *args), log_path, ready=ready)
+
+    def monitor(self, config: Path | str, *, mcap: Path | None = None, foxglove: str | None = None,
+                log_path: Path | None = None, name: str = "monitor") -> Child:
+        """``python -m companion.monitor`` for ``config``, recording to ``mcap`` and/or serving on
+        ``foxglove`` (``HOST:PORT``); ready when it says so (`MONITOR_READY`)."""
+        args = ["--config", str(config)] + _options(("--mcap", mcap), ("--foxglove", foxglove))
+        return self.start(name, python_module("companion.monitor", *args), log_path, ready=MONITOR_READY)
 
     def exited(self) -> list[Child]:
         """The children that are no longer running."""

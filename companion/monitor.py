@@ -1,11 +1,19 @@
-"""`shoal monitor`: watch the fleet over Zenoh.
+"""`shoal monitor`: watch the fleet over Zenoh, in the terminal, in Foxglove, or into an MCAP file.
 
 Queries the current plans first (a late joiner sees the fleet at once), then
-follows ``shoal/<fleet>/**``: a live table (fish, status, plan seq, length,
-ETA, position, last update age, link), optionally a character map of the
-grid with every fish's path, ``--json`` for scripts (one line per message),
-``--png FILE`` for a snapshot on exit. Malformed payloads are counted and
-shown, never fatal.
+follows ``shoal/<fleet>/**`` into a `companion.fleetview.FleetView`:
+
+* on a terminal, a live table (rich): fish, state, plan seq, length, ETA,
+  cell, age of the last update, rejected input, link; with ``--map`` a
+  character map of the grid. When stdout is not a terminal, one plain line per
+  fish whenever its state, plan, rejected count or link changes;
+* ``--foxglove [HOST:]PORT`` serves the fleet on the Foxglove WebSocket
+  protocol and ``--mcap FILE`` records the same topics (`companion.foxglove`);
+  the file is finished cleanly at ``--duration``, on SIGINT and on SIGTERM;
+* ``--json`` prints one line per message instead of the table;
+  ``--png FILE`` writes a snapshot on exit.
+
+Malformed payloads are counted and shown, never fatal.
 """
 
 from __future__ import annotations
@@ -18,96 +26,79 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
 
 from companion import bus as busmod
 from companion.config import ConfigError, load_fleet
+from companion.fleetview import COLUMNS, FleetView
 
 log = logging.getLogger(__name__)
 
 REFRESH_S = 1.0
+FOXGLOVE_DEFAULT = "127.0.0.1:8765"
 
 
-@dataclass
-class FishView:
-    fish: int
-    plan: dict | None = None
-    pose: dict | None = None
-    status: dict | None = None
-    alive: bool | None = None
-    updated: float = field(default_factory=time.monotonic)
+def parse_listen(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` as ``(host, port)``; the host defaults to loopback.
+
+    >>> parse_listen("9000"), parse_listen("0.0.0.0:8765")
+    (('127.0.0.1', 9000), ('0.0.0.0', 8765))
+    >>> parse_listen("host:x")
+    Traceback (most recent call last):
+    ...
+    ValueError: --foxglove: expected [HOST:]PORT with PORT in 0..65535, got 'host:x'
+    """
+    host, _, port = text.rpartition(":")
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"--foxglove: expected [HOST:]PORT with PORT in 0..65535, got {text!r}")
+    return host or "127.0.0.1", int(port)
 
 
-class FleetView:
-    """What the monitor has heard, per fish; fed from the bus inbox on the main thread."""
+class Display:
+    """The table (and map) on a terminal, redrawn in place; plain lines of what changed elsewhere."""
 
-    def __init__(self) -> None:
-        self.fish: dict[int, FishView] = {}
-        self.obstacles: set[tuple[int, int]] = set()
-        self.messages = 0
+    def __init__(self, fleet: str, char_map=None, console: Console | None = None):
+        self.fleet = fleet
+        self.char_map = char_map  # view -> str, or None
+        self.console = console or Console()
+        self.live: Live | None = None
+        self._shown: dict[int, tuple] = {}
 
-    def apply(self, msg: busmod.Message) -> None:
-        self.messages += 1
-        v = self.fish.setdefault(msg.fish, FishView(msg.fish))
-        v.updated = time.monotonic()
-        if msg.topic == "alive":
-            v.alive = msg.data["alive"]
-        elif msg.topic == "plan":
-            if v.plan is None or msg.data["seq"] >= v.plan["seq"]:
-                v.plan = msg.data
-        elif msg.topic == "pose":
-            v.pose = msg.data
-        elif msg.topic == "status":
-            v.status = msg.data
-        elif msg.topic == "obstacles":
-            self.obstacles.update(map(tuple, msg.data.get("cells", [])))
-            self.obstacles.difference_update(map(tuple, msg.data.get("cleared", [])))
+    def __enter__(self) -> Display:
+        if self.console.is_terminal:
+            self.live = Live(console=self.console, auto_refresh=False, transient=False)
+            self.live.start()
+        return self
 
-    def table(self, rejected: dict[str, int]) -> str:
-        head = f"{'fish':>4} {'status':<17} {'seq':>4} {'length':>8} {'eta':>7} {'cell':>9} {'age':>6} {'rejected':>8} link"
-        lines = [head]
-        for fid in sorted(self.fish):
-            v = self.fish[fid]
-            p, pose = v.plan or {}, v.pose or {}
-            state = (v.status or {}).get("state") or p.get("status", "-")
-            eta = "-"
-            if p.get("times") and pose.get("stamp") is not None and p.get("status") == "planned":
-                eta = f"{max(0.0, p['times'][-1] - pose['stamp']):.0f}s"
-            cell = f"{pose['row']},{pose['col']}" if pose else "-"
-            link = pose.get("link", "-") if v.alive is not False else "gone"
-            length = f"{p['length_m']:.1f}m" if "length_m" in p else "-"
-            lines.append(f"{fid:>4} {state:<17} {str(p.get('seq', '-'))[-4:]:>4} {length:>8} {eta:>7} {cell:>9} "
-                         f"{time.monotonic() - v.updated:>5.1f}s {_rejected(v.status):>8} {link}")
-        bad = sum(rejected.values())
-        lines.append(f"messages {self.messages}, malformed {bad}" + (f" {rejected}" if bad else ""))
-        return "\n".join(lines)
+    def __exit__(self, *exc) -> None:
+        if self.live is not None:
+            self.live.stop()
 
-    def char_map(self, rows: int, cols: int, chart=None) -> str:
-        g = [["#" if chart is not None and chart[r][c] else "." for c in range(cols)] for r in range(rows)]
-        for r, c in self.obstacles:
-            if 0 <= r < rows and 0 <= c < cols:
-                g[r][c] = "x"
-        for fid, v in sorted(self.fish.items()):
-            mark = str(fid % 10)
-            for r, c in (v.plan or {}).get("cells", []):
-                if 0 <= r < rows and 0 <= c < cols and g[r][c] == ".":
-                    g[r][c] = "+"
-            if v.pose:
-                r, c = v.pose["row"], v.pose["col"]
-                if 0 <= r < rows and 0 <= c < cols:
-                    g[r][c] = mark
-        return "\n".join("".join(row) for row in g)
+    def draw(self, view: FleetView, malformed: dict[str, int]) -> None:
+        if self.live is None:
+            self._lines(view)
+            return
+        table = Table(title=f"fleet {self.fleet}", caption=view.footer(malformed))
+        for name in COLUMNS:
+            table.add_column(name, justify="left" if name in ("status", "link") else "right")
+        for row in view.rows():
+            table.add_row(*row, style="red" if row[1] in ("lost", "holding") else None)
+        parts = [table] + ([Text(self.char_map(view))] if self.char_map else [])
+        self.live.update(Group(*parts), refresh=True)
 
-
-def _rejected(status: dict | None) -> str:
-    """MAVLink input the fish's companion refused: bad bytes, foreign system ids, impossible values, bad sonar."""
-    if not status:
-        return "-"
-    link = status.get("link") or {}
-    n = sum(int(link.get(k, 0)) for k in ("bad_data", "foreign_system", "bad_values"))
-    return str(n + int(status.get("sonar_rejected", 0)))
+    def _lines(self, view: FleetView) -> None:
+        for row in view.rows():
+            fields = dict(zip(COLUMNS, row))
+            key = (fields["status"], fields["seq"], fields["rejected"], fields["link"])
+            if self._shown.get(int(row[0])) != key:
+                self._shown[int(row[0])] = key
+                print(" ".join(f"{k} {v}" for k, v in fields.items() if k != "age"), flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,12 +109,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON line per message")
     ap.add_argument("--map", action="store_true", help="draw a character map of the grid")
     ap.add_argument("--png", help="write a snapshot image on exit")
+    ap.add_argument("--foxglove", nargs="?", const=FOXGLOVE_DEFAULT, metavar="[HOST:]PORT",
+                    help=f"serve the fleet to Foxglove over WebSocket (default {FOXGLOVE_DEFAULT})")
+    ap.add_argument("--mcap", type=Path, help="record the Foxglove topics to this MCAP file")
     ap.add_argument("--duration", type=float, help="stop after this many seconds")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s", stream=sys.stderr)
     try:
         cfg = load_fleet(args.config) if args.config else None
-    except ConfigError as exc:
+        serve = parse_listen(args.foxglove) if args.foxglove else None
+    except (ConfigError, ValueError) as exc:
         print(f"shoal monitor: {exc}", file=sys.stderr)
         return 2
     fleet = args.fleet or (cfg.fleet if cfg else "demo")
@@ -140,31 +135,73 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with zenoh.open(conf) as session:
-        b = busmod.Bus(session, fleet, cfg.zenoh.fleet_key if cfg else None)
-        return _watch(b, cfg, args, stop)
+    try:
+        sink = _sink(cfg, serve, args.mcap)
+    except (OSError, RuntimeError) as exc:  # a port in use, a file that cannot be written
+        print(f"shoal monitor: {exc}", file=sys.stderr)
+        return 1
+    try:
+        with zenoh.open(conf) as session:
+            b = busmod.Bus(session, fleet, cfg.zenoh.fleet_key if cfg else None)
+            return _watch(b, cfg, args, stop, sink)
+    finally:
+        if sink is not None:
+            sink.close()
+            if args.mcap:
+                print(f"shoal monitor: wrote {args.mcap}", file=sys.stderr, flush=True)
 
 
-def _watch(b: busmod.Bus, cfg, args, stop: threading.Event) -> int:
+def _sink(cfg, serve, mcap: Path | None):
+    if serve is None and mcap is None:
+        return None
+    from companion.foxglove import FoxgloveSink  # the SDK is loaded only when asked for
+    from companion.grid import load_map
+
+    chart = load_map(cfg.chart) if cfg is not None and cfg.chart else None
+    sink = FoxgloveSink(cfg.grid if cfg else None, chart, [f.id for f in cfg.fish] if cfg else (),
+                        serve=serve, mcap_path=mcap)
+    if cfg is None:
+        print("shoal monitor: no --config: /tf, /scene and /chart need the fleet's grid", file=sys.stderr)
+    if sink.port is not None:
+        print(f"shoal monitor: Foxglove live view on ws://{serve[0]}:{sink.port}", file=sys.stderr, flush=True)
+    if mcap is not None:
+        print(f"shoal monitor: recording to {mcap}", file=sys.stderr, flush=True)
+    return sink
+
+
+def _watch(b: busmod.Bus, cfg, args, stop: threading.Event, sink) -> int:
     view = FleetView()
+    print(f"shoal monitor: watching fleet {b.fleet}", file=sys.stderr, flush=True)
     for plan in b.query_plans():
-        view.apply(busmod.Message("plan", plan["fish"], plan))
+        _take(view, sink, busmod.Message("plan", plan["fish"], plan))
         if args.json:
             print(json.dumps({"key": busmod.key(b.fleet, plan["fish"], "plan"), "via": "query", **plan}), flush=True)
     t_end = time.monotonic() + args.duration if args.duration else None
+    char_map = _char_map(cfg) if args.map and cfg is not None else None
     last_draw = 0.0
-    while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
-        try:
-            msg = b.inbox.get(timeout=0.2)
-        except queue.Empty:
-            msg = None
-        if msg is not None:
-            view.apply(msg)
-            if args.json:
-                print(json.dumps({"key": busmod.key(b.fleet, msg.fish, msg.topic), **(msg.data or {})}), flush=True)
-        if not args.json and time.monotonic() - last_draw >= REFRESH_S:
-            last_draw = time.monotonic()
-            _draw(view, b, cfg, args.map)
+    with Display(b.fleet, char_map) as display:
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            try:
+                msg = b.inbox.get(timeout=0.2)
+            except queue.Empty:
+                msg = None
+            if msg is not None:
+                _take(view, sink, msg)
+                if args.json:
+                    print(json.dumps({"key": busmod.key(b.fleet, msg.fish, msg.topic), **(msg.data or {})}), flush=True)
+            if time.monotonic() - last_draw >= REFRESH_S:
+                last_draw = time.monotonic()
+                if sink is not None:
+                    sink.refresh(view)
+                if not args.json:
+                    display.draw(view, b.rejected)
+        while True:  # what arrived before the stop is recorded too
+            try:
+                _take(view, sink, b.inbox.get_nowait())
+            except queue.Empty:
+                break
+        if sink is not None:
+            sink.refresh(view)
     if args.png and cfg is not None:
         from companion.fleetplot import plot_fleet_snapshot
 
@@ -173,14 +210,16 @@ def _watch(b: busmod.Bus, cfg, args, stop: threading.Event) -> int:
     return 0
 
 
-def _draw(view: FleetView, b: busmod.Bus, cfg, with_map: bool) -> None:
-    out = ["\x1b[H\x1b[2J" if sys.stdout.isatty() else "", f"fleet {b.fleet}", view.table(b.rejected)]
-    if with_map and cfg is not None:
-        from companion.grid import load_map
+def _take(view: FleetView, sink, msg: busmod.Message) -> None:
+    if view.apply(msg) and sink is not None:
+        sink.on_message(msg)
 
-        chart = load_map(cfg.chart) if cfg.chart else None
-        out.append(view.char_map(cfg.grid.rows, cfg.grid.cols, chart))
-    print("\n".join(out), flush=True)
+
+def _char_map(cfg):
+    from companion.grid import load_map
+
+    chart = load_map(cfg.chart) if cfg.chart else None
+    return lambda view: view.char_map(cfg.grid.rows, cfg.grid.cols, chart)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0, help="sim seconds per wall second (default 1)")
     p.add_argument("--log", type=Path, help="write ground truth as JSON lines to this file")
     p.add_argument("--summary", type=Path, help="write the run summary (JSON) to this file at exit")
+    p.add_argument("--mcap", type=Path, help="record ground truth (poses, collisions) to this MCAP file")
     p.add_argument("--base-port", type=int, default=5760, help="TCP port of fish 1; fish i on base + 10*(i-1)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)")
     return p
@@ -48,9 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     from sitl.server import Server  # imported after the scenario check: a bad file fails fast
 
     try:
-        server = Server(scenario, args.speedup, args.base_port, args.log, args.summary)
+        server = Server(scenario, args.speedup, args.base_port, args.log, args.summary, args.mcap)
         ready_line = server.open()
-    except OSError as exc:
+    except (OSError, RuntimeError) as exc:  # a port in use; an MCAP file that cannot be created
         print(f"shoal sitl: error: {exc}", file=sys.stderr)
         return 1
 

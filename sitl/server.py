@@ -211,13 +211,18 @@ class Server:
     """The whole fleet: a `World`, one `FishPort` per fish, and the loop that paces them."""
 
     def __init__(self, scenario: Scenario, speedup: float = 1.0, base_port: int = 5760,
-                 log_path: Path | None = None, summary_path: Path | None = None):
+                 log_path: Path | None = None, summary_path: Path | None = None, mcap_path: Path | None = None):
         self.scenario = scenario
         self.speedup = speedup
         self.summary_path = summary_path
         self.world = World(scenario, unix_start_s=time.time())
         self.dt = 1.0 / scenario.sim.physics_hz
-        self.truth = TruthLog(log_path, scenario.sim.log_hz)
+        mcap = None
+        if mcap_path is not None:  # the Foxglove SDK is loaded only when asked for
+            from sitl.recording import McapTruth
+
+            mcap = McapTruth(mcap_path, self.world.unix_start_s, self.world.vehicles)
+        self.truth = TruthLog(log_path, scenario.sim.log_hz, mcap)
         self.selector = selectors.DefaultSelector()
         self.ports: list[FishPort] = []
         self.stopping = False

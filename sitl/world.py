@@ -180,31 +180,38 @@ class World:
 
 
 class TruthLog:
-    """The ``--log`` JSON-lines file: fish records at ``log_hz`` sim, events as they happen, flushed often."""
+    """The ``--log`` JSON-lines file (fish records at ``log_hz`` sim, events as they happen, flushed often)
+    and the ``--mcap`` file (`sitl.recording.McapTruth`): either, both or neither."""
 
-    def __init__(self, path: Path | None, log_hz: float):
+    def __init__(self, path: Path | None, log_hz: float, mcap=None):
         self.file = path.open("w", encoding="utf-8") if path is not None else None
+        self.mcap = mcap
         self.interval_s = 1.0 / log_hz
         self.next_s = 0.0
         self.last_flush = time.monotonic()
 
     def record(self, world: World) -> None:
-        if self.file is None:
+        if self.file is None and self.mcap is None:
             world.events.clear()
             return
         for ev in world.events:
             self._write(ev)
+            if self.mcap is not None:
+                self.mcap.event(ev)
         flush_now = bool(world.events)
         world.events.clear()
         if world.t_s + 1e-9 >= self.next_s:
             self.next_s += self.interval_s
             for rec in world.truth():
                 self._write(rec)
+                if self.mcap is not None:
+                    self.mcap.pose(rec)
         if flush_now or time.monotonic() - self.last_flush >= LOG_FLUSH_S:
             self.flush()
 
     def _write(self, obj: dict) -> None:
-        self.file.write(json.dumps(obj, separators=(",", ":")) + "\n")
+        if self.file is not None:
+            self.file.write(json.dumps(obj, separators=(",", ":")) + "\n")
 
     def flush(self) -> None:
         if self.file is not None:
@@ -215,3 +222,6 @@ class TruthLog:
         if self.file is not None:
             self.file.close()
             self.file = None
+        if self.mcap is not None:
+            self.mcap.close()
+            self.mcap = None
