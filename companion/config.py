@@ -273,9 +273,10 @@ class CompanionConfig:
     replan_debounce_s: float = 0.1
     off_path_margin_m: float = 1.5
     obstacle_near_path_cells: int = 0
-    position_timeout_s: float = 120.0
+    position_timeout_s: float = 60.0  # a position still invalid this long is reported (and waited for)
     release_after_s: float = 30.0
     max_replans_per_min: int = 30
+    auto_timeout_s: float = 60.0  # AUTO asked for this long before the start counts as failed (and is reported)
 
 
 @dataclass(frozen=True)
@@ -334,6 +335,7 @@ def _parse_companion(t: Table) -> CompanionConfig:
         position_timeout_s=c.float("position_timeout_s", d.position_timeout_s, lo=1.0),
         release_after_s=c.float("release_after_s", d.release_after_s, lo=0.0),
         max_replans_per_min=c.int("max_replans_per_min", d.max_replans_per_min, lo=1),
+        auto_timeout_s=c.float("auto_timeout_s", d.auto_timeout_s, lo=1.0, hi=3600.0),
     )
 
 

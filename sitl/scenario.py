@@ -36,7 +36,10 @@ error names the file and the field (``paper30.toml: fish[1].start: ...``):
     clock: an upload with no valid item for this long is cancelled).
 ``[sim]``
     ``ekf_origin_delay_s`` (sim seconds until the position is valid; real ArduSub
-    SITL takes about 40 s; default 3), ``physics_hz`` (20), ``log_hz`` (10).
+    SITL takes about 40 s; default 3), ``auto_refused_s`` (sim seconds from the
+    start during which AUTO is refused with MAV_RESULT_FAILED although the
+    position is valid, as ArduSub refuses it while its EKF's position is not good
+    enough; default 0), ``physics_hz`` (20), ``log_hz`` (10).
 """
 
 from __future__ import annotations
@@ -127,6 +130,7 @@ class SimConfig:
     """Simulation timing, in sim seconds."""
 
     ekf_origin_delay_s: float = 3.0
+    auto_refused_s: float = 0.0
     physics_hz: float = 20.0
     log_hz: float = 10.0
 
@@ -328,10 +332,11 @@ def _parse_mission(m: Table, grid: GridSpec) -> MissionConfig:
 
 
 def _parse_sim(s: Table) -> SimConfig:
-    _only(s, {"ekf_origin_delay_s", "physics_hz", "log_hz"})
+    _only(s, {"ekf_origin_delay_s", "auto_refused_s", "physics_hz", "log_hz"})
     d = SimConfig()
     return SimConfig(
         ekf_origin_delay_s=s.float("ekf_origin_delay_s", d.ekf_origin_delay_s, lo=0.0, hi=3600.0),
+        auto_refused_s=s.float("auto_refused_s", d.auto_refused_s, lo=0.0, hi=86400.0),
         physics_hz=s.float("physics_hz", d.physics_hz, lo=1.0, hi=1000.0),
         log_hz=s.float("log_hz", d.log_hz, lo=0.1, hi=1000.0),
     )

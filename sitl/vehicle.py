@@ -11,7 +11,8 @@ Behaviour copied from ArduSub SITL:
 * position invalid until ``ekf_origin_delay_s`` of sim time: GLOBAL_POSITION_INT
   carries lat = lon = 0, no LOCAL_POSITION_NED, no HOME_POSITION, AUTO refused
   (MAV_RESULT_FAILED); then home is set at the start position (surface) and
-  STATUSTEXT "EKF3 IMU0 origin set" is sent;
+  STATUSTEXT "EKF3 IMU0 origin set" is sent; AUTO is refused the same way until
+  ``auto_refused_s`` of sim time (a position estimate not good enough for AUTO);
 * AUTO also needs a mission with at least one item after home;
 * SET_MODE (the message) is acknowledged with COMMAND_ACK command = 11, as
   ArduPilot does; MAV_CMD_DO_SET_MODE needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
@@ -224,7 +225,7 @@ class Vehicle:
 
     def start_mission(self, first_seq: int | None) -> int:
         """Enter AUTO and swim from ``first_seq`` (None: resume the current item, or 1 after completion)."""
-        if not self.ekf_ready or len(self.mission.items) < 2:
+        if not self.ekf_ready or len(self.mission.items) < 2 or self.t_s < self.sim.auto_refused_s:
             return M.MAV_RESULT_FAILED
         seq = self.mission.current_seq if first_seq is None else first_seq
         if self.run == MissionRun.COMPLETE and first_seq is None or not 0 < seq < len(self.mission.items):

@@ -12,7 +12,8 @@ States (`FishState`)::
 The core holds no socket, thread or clock: each event carries the vehicle as
 the link saw it and both clocks (`VehicleView`). Its parts: `Hazards` (the
 map, moving obstacles and other fish's plans), `Voyage` (planning, the
-mission, what is published), `FishMemory` (what they share). The rules live
+mission, what is published), `Diagnostics` (why a fish does not get going:
+no heartbeat, no position, AUTO refused), `FishMemory` (what they share). The rules live
 with their models: fleet rules in `companion.fleet`, moving obstacles in
 `companion.world`, the swept track in `companion.track`, replan timing in
 `companion.agent.replan`, planning fallbacks in `companion.agent.planning`.
@@ -27,6 +28,7 @@ import numpy as np
 
 from companion import bus
 from companion.agent import events as ev
+from companion.agent.diagnose import Diagnostics
 from companion.agent.hazards import Hazards
 from companion.agent.memory import FishMemory, FishState
 from companion.agent.voyage import Voyage
@@ -63,6 +65,7 @@ class FishCore:
         self.world = WorldView(cfg.grid, chart)
         self.hazards = Hazards(cfg, self.mem, self.world, fleet)
         self.voyage = Voyage(cfg, self.mem, self.world, fleet)
+        self.diagnostics = Diagnostics(self.mem, cfg.companion.position_timeout_s, cfg.companion.auto_timeout_s)
         self._before_lost = FishState.CONNECTING
         self.start_by: float | None = None  # monotonic: waiting to plan the first route until then at most
         h, v = self.hazards, self.voyage
@@ -71,8 +74,8 @@ class FishCore:
             ev.MissionDownloaded: self._on_mission_downloaded, ev.LinkCheck: self._on_link_check,
             ev.SonarReadings: h.on_sonar, ev.ObstaclesHeard: h.on_obstacles_heard, ev.PlanHeard: h.on_plan_heard,
             ev.ClockTick: self._on_clock, ev.PeriodicTick: self._on_periodic,
-            ev.Planned: v.on_planned, ev.Uploaded: v.on_uploaded, ev.MissionStarted: v.on_started,
-            ev.Stopped: v.on_stopped,
+            ev.Planned: v.on_planned, ev.Uploaded: v.on_uploaded, ev.MissionStarted: self._on_started,
+            ev.Stopped: v.on_stopped, ev.ConnectWaiting: self.diagnostics.on_connect_waiting,
         }
 
     @property
@@ -93,11 +96,13 @@ class FishCore:
 
     def _on_heartbeat(self, e: ev.HeartbeatHeard) -> list:
         self.mem.log.info("connected: heartbeat from sysid %d", self.mem.fish.id)
+        self.diagnostics.connected("heartbeat")
         return self.mem.set_state(e.view, FishState.WAITING_POSITION, "waiting for a valid position and home")
 
     def _on_position_valid(self, e: ev.PositionValid) -> list:
         """Resume the vehicle's mission when it is swimming one (`resume`), else wait to plan."""
         self.mem.log.info("position valid at cell %s", list(self.mem.cell(e.view)))
+        self.diagnostics.connected("position")
         self.start_by = None
         own = self.fleet.latest_plan(self.mem.fish.id)
         self.mem.seq = max(self.mem.seq, own.seq if own else 0)
@@ -105,6 +110,13 @@ class FishCore:
         if st.armed and st.custom_mode == MODE_AUTO:
             return [ev.DownloadMission(RESUME_DOWNLOAD_S)]
         return self._wait_to_start(e.view)
+
+    def _on_started(self, e: ev.MissionStarted) -> list:
+        if e.auto_set:
+            self.diagnostics.connected("AUTO")
+        if e.error is not None:
+            self.diagnostics.on_start_failed(e)
+        return self.voyage.on_started(e)
 
     def _wait_to_start(self, view: ev.VehicleView) -> list:
         self.start_by = view.mono_s + START_WAIT_S

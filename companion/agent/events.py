@@ -53,6 +53,29 @@ class PositionValid:
 
 
 @dataclass(frozen=True)
+class ConnectWaiting:
+    """Still connecting: no heartbeat of the fish's system id yet (``phase`` "heartbeat"), or no valid
+    position yet ("position"), ``waited_s`` monotonic seconds into that phase. ``heard`` is what the
+    link has received meanwhile (`LinkHeard`)."""
+
+    view: VehicleView
+    phase: str
+    waited_s: float
+    heard: LinkHeard
+
+
+@dataclass(frozen=True)
+class LinkHeard:
+    """What a link has received: its connection, messages of the fish, bytes that did not parse, and
+    the system ids of other autopilots heard on it."""
+
+    connection: str
+    received: int
+    bad_data: int
+    foreign_autopilots: tuple[int, ...]
+
+
+@dataclass(frozen=True)
 class LinkCheck:
     """Start of a tick: whether the vehicle is silent (``view.lost``)."""
 
@@ -117,11 +140,13 @@ class Uploaded:
 
 @dataclass(frozen=True)
 class MissionStarted:
-    """Outcome of `StartMission`; ``auto_set``: AUTO was accepted (the fish is no longer stopped)."""
+    """Outcome of `StartMission`; ``auto_set``: AUTO was accepted (the fish is no longer stopped);
+    ``failed_step``: which of "arm", "current item", "AUTO", "mission start" failed (with ``error``)."""
 
     view: VehicleView
     error: str | None
     auto_set: bool
+    failed_step: str = ""
 
 
 @dataclass(frozen=True)

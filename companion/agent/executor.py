@@ -76,23 +76,28 @@ class FishAgent:
             except LinkError as exc:
                 self.log.warning("%s; retrying", exc)
                 stop.wait(2.0)
-        if not self._wait(stop, self.link.wait_heartbeat):
+        if not self._wait(stop, self.link.wait_heartbeat, "heartbeat"):
             return False
         self.carry_out(self.core.handle(ev.HeartbeatHeard(self.view())))
-        if not self._wait(stop, self.link.wait_position):
+        if not self._wait(stop, self.link.wait_position, "position"):
             return False
         while self.link.fleet_time() is None or self.link.state.position is None:
             if stop.wait(0.1):  # a valid LOCAL_POSITION_NED may come before GLOBAL_POSITION_INT
                 return False
         return True
 
-    def _wait(self, stop: threading.Event, wait) -> bool:
+    def _wait(self, stop: threading.Event, wait, phase: str) -> bool:
+        """``wait(1.0)`` until it succeeds; after each second the core hears how long (`ev.ConnectWaiting`)."""
+        t0 = time.monotonic()
         while not stop.is_set():
             try:
                 wait(1.0)
                 return True
             except LinkError:
-                continue
+                link = self.link
+                c = link.counters
+                heard = ev.LinkHeard(link.connection, c.received, c.bad_data, link.foreign_autopilots())
+                self.carry_out(self.core.handle(ev.ConnectWaiting(self.view(), phase, time.monotonic() - t0, heard)))
         return False
 
     def _loop(self, stop: threading.Event) -> None:
@@ -147,16 +152,20 @@ class FishAgent:
 
     def _start_mission(self, a: ev.StartMission) -> ev.MissionStarted:
         auto_set = False
+        step = "arm"
         try:
             if a.arm:
                 self.link.arm()
+            step = "current item"
             self.link.set_current(1)
             if a.set_auto:
-                self.link.set_mode_until_accepted(MODE_AUTO, a.auto_by)
+                step = "AUTO"
+                self.link.set_mode_until_accepted(MODE_AUTO, a.auto_by - time.monotonic())
                 auto_set = True
+            step = "mission start"
             self.link.start_mission()
         except LinkError as exc:  # CommandRejected and CommandTimeout too
-            return ev.MissionStarted(self.view(), str(exc), auto_set)
+            return ev.MissionStarted(self.view(), str(exc), auto_set, step)
         return ev.MissionStarted(self.view(), None, auto_set)
 
     def _download(self, a: ev.DownloadMission) -> ev.MissionDownloaded:

@@ -27,8 +27,6 @@ from companion.schedule import Schedule
 from companion.track import TRACK_HALFWIDTH_CELLS, hold_times, stops, timed_track, waypoint_times
 from companion.world import WorldView
 
-MODE_RETRY_S = 60.0  # monotonic seconds AUTO is asked for before the start counts as failed
-
 
 @dataclasses.dataclass(frozen=True)
 class Pending:
@@ -125,13 +123,12 @@ class Voyage:
         st = e.view.state
         return [ev.StartMission(arm=self.cfg.companion.arm and not st.armed,
                                 set_auto=st.custom_mode != MODE_AUTO or self.mem.stopped,
-                                auto_by=e.view.mono_s + MODE_RETRY_S)]
+                                auto_by=e.view.mono_s + self.cfg.companion.auto_timeout_s)]
 
     def on_started(self, e: ev.MissionStarted) -> list:
         if e.auto_set:
             self.mem.stopped = False
-        if e.error is not None:  # CommandRejected and CommandTimeout too
-            self.mem.log.error("could not start the mission: %s", e.error)
+        if e.error is not None:  # CommandRejected and CommandTimeout too (logged by `Diagnostics`)
             self.mem.replan.request("mission start failed", e.view.mono_s + 1.0,
                                 urgent_at=-math.inf if self.mem.stopped else math.inf)
             return []

@@ -170,6 +170,10 @@ class VehicleLink:
         """The fleet clock now: the vehicle's UNIX time (SYSTEM_TIME), None before the first SYSTEM_TIME."""
         return self.clock.now(time.monotonic())
 
+    def foreign_autopilots(self) -> tuple[int, ...]:
+        """The system ids of the autopilots heard on this link that are not the fish (sorted)."""
+        return tuple(sorted(self._reader.foreign_autopilots.copy()))  # copy(): one step under the GIL
+
     def stats(self) -> dict[str, int]:
         """The counters, for the monitor."""
         return dict(vars(self.counters))

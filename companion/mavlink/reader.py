@@ -3,8 +3,9 @@
 The reader
 
 * receives every message (``select`` then ``recv_msg`` until empty), drops and
-  counts garbage (pymavlink ``BAD_DATA``) and messages from other system ids,
-  and hands the rest to their handlers (telemetry, COMMAND_ACKs, the mission
+  counts garbage (pymavlink ``BAD_DATA``) and messages from other system ids
+  (noting the ids of the autopilots among them: a vehicle whose system id was
+  never set to the fish's), and hands the rest to their handlers (telemetry, COMMAND_ACKs, the mission
   protocol);
 * sends the companion's own HEARTBEAT at 1 Hz (MAV_TYPE_ONBOARD_CONTROLLER,
   MAV_AUTOPILOT_INVALID, component 191);
@@ -25,7 +26,7 @@ from dataclasses import dataclass, field
 from companion.mavlink import mavlink
 from companion.mavlink.commands import command_long_msg
 from companion.mavlink.connection import RECONNECT_BACKOFF_S, Connection, LinkCounters
-from companion.mavlink.telemetry import Telemetry
+from companion.mavlink.telemetry import Telemetry, is_autopilot
 from companion.mavlink.vehicle_state import LinkEvent
 
 log = logging.getLogger(__name__)
@@ -132,6 +133,7 @@ class Reader:
         self.events: queue.Queue[LinkEvent] = queue.Queue()
         self.lost = False
         self.counters = counters
+        self.foreign_autopilots: set[int] = set()  # system ids of other autopilots heard on this link
         self._conn = conn
         self._telemetry = telemetry
         self._requests = requests
@@ -181,6 +183,8 @@ class Reader:
             return
         if msg.get_srcSystem() != self.sysid:
             self.counters.foreign_system += 1
+            if kind == "HEARTBEAT" and is_autopilot(msg):  # a vehicle whose system id is not the fish's
+                self.foreign_autopilots.add(msg.get_srcSystem())
             return
         self.counters.received += 1
         self._heard(now)

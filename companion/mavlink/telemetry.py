@@ -37,6 +37,11 @@ _NOT_AUTOPILOTS = frozenset(
 )
 
 
+def is_autopilot(heartbeat) -> bool:
+    """Whether a HEARTBEAT is an autopilot's, not a ground station's, a companion's or a camera's."""
+    return heartbeat.type not in _NOT_AUTOPILOTS and heartbeat.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+
+
 def _on_globe(lat_e7: int, lon_e7: int) -> bool:
     """Whether a latitude/longitude in 1e-7 degrees can exist.
 
@@ -119,7 +124,7 @@ class Telemetry:
         }
 
     def _on_heartbeat(self, msg, now: float) -> None:
-        if msg.type in _NOT_AUTOPILOTS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+        if not is_autopilot(msg):
             return  # another companion or GCS using the vehicle's system id
         hb = Heartbeat(
             time_s=now, armed=bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), base_mode=msg.base_mode,
