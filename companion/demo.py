@@ -24,6 +24,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from companion import bus as busmod
 from companion.config import ConfigError, load_fleet
 from companion.fleetview import rejected_count
@@ -149,7 +151,7 @@ def _progress(goals, latest, statuses, elapsed: float) -> None:
 
 
 def _report(cfg, scenario, out: Path, goals, latest, first, statuses, elapsed: float) -> int:
-    from companion.fleetplot import plot_demo, tracks_from_log
+    from companion.fleetplot import plot_demo, read_recording, tracks_from_log
 
     summary_path = out / "sitl-summary.json"
     if not summary_path.exists():
@@ -178,7 +180,13 @@ def _report(cfg, scenario, out: Path, goals, latest, first, statuses, elapsed: f
         {f.id: f.start for f in scenario.fish}, goals, out / "trajectories.png",
         f"shoal demo: {len(goals)} fish on {cfg.grid.rows} x {cfg.grid.cols}, adaptive ACO",
     )
-    print(f"wrote {png}, {out}/fleet.mcap, {out}/truth.mcap, {out}/plans.jsonl, {out}/sitl-log.jsonl, "
+    tracks, plans, occ = read_recording(out / "fleet.mcap", cfg.grid)
+    charted = occ == 1 if occ is not None else scenario.chart
+    found = occ == 2 if occ is not None else np.zeros_like(scenario.chart)
+    recorded = plot_demo(charted, found, [], tracks, {f: t[0] for f, t in tracks.items() if t}, goals,
+                         out / "fleet-tracks.png", "fleet.mcap as recorded by shoal monitor: poses, last plans, chart",
+                         plans)
+    print(f"wrote {png}, {recorded}, {out}/fleet.mcap, {out}/truth.mcap, {out}/plans.jsonl, {out}/sitl-log.jsonl, "
           f"{summary_path}")
     print("demo OK: every fish arrived, no collisions" if ok else "demo FAILED: see the table above")
     return 0 if ok else 1

@@ -30,8 +30,9 @@ def _base(ax, chart: np.ndarray, title: str) -> None:
 
 def plot_demo(chart: np.ndarray, uncharted: np.ndarray, moving_tracks: list[list[tuple[int, int]]],
               tracks: dict[int, list[tuple[float, float]]], starts: dict[int, tuple[int, int]],
-              goals: dict[int, tuple[int, int]], out: Path, title: str) -> Path:
-    """Every fish's swum track (fractional row, col) over charted, uncharted and moving obstacles."""
+              goals: dict[int, tuple[int, int]], out: Path, title: str, plans: dict | None = None) -> Path:
+    """Every fish's swum track (fractional row, col) over charted, uncharted and moving obstacles; with
+    ``plans``, each fish's last planned line (dashed)."""
     fig, ax = plt.subplots(figsize=(8, 8))
     _base(ax, chart, title)
     ur, uc = np.nonzero(uncharted)
@@ -45,6 +46,10 @@ def plot_demo(chart: np.ndarray, uncharted: np.ndarray, moving_tracks: list[list
         pts = np.array(tracks[fid], float)
         if len(pts):
             ax.plot(pts[:, 1], pts[:, 0], c=col, lw=2.2, label=f"fish {fid}", zorder=3)
+        if plans and plans.get(fid):
+            pl = np.array(plans[fid], float)
+            ax.plot(pl[:, 1], pl[:, 0], c=col, lw=1.2, ls="--", zorder=3,
+                    label="last plan of each fish (dashed)" if k == 0 else None)
         if fid in starts:
             ax.plot(starts[fid][1], starts[fid][0], "o", ms=10, mfc="white", mec=col, mew=2.5, zorder=4)
         if fid in goals:
@@ -94,3 +99,43 @@ def plot_fleet_snapshot(view, cfg, out) -> Path:
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return Path(out)
+
+
+def read_recording(path: Path, spec):
+    """Every fish's recorded poses, its last planned line and the last chart from a ``shoal monitor --mcap`` file.
+
+    Returns ``(tracks, plans, occupancy)``: per fish, (row, col) in plot
+    coordinates (cell centres on integers), from ``/fish/<id>/pose``
+    (foxglove.LocationFix) and the last LineString of ``/fish/<id>/plan``
+    (foxglove.GeoJSON); the last ``/chart`` (foxglove.Grid) occupancy as a
+    (rows, cols) array, row 0 north (`companion.foxglove.occupancy`), or None.
+    """
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    def rc(lat: float, lon: float) -> tuple[float, float]:
+        r, c = spec.ne_to_rc(*spec.latlon_to_ne(lat, lon))
+        return r - 0.5, c - 0.5
+
+    tracks: dict[int, list] = {}
+    plans: dict[int, list] = {}
+    occupancy = None
+    decoders = DecoderFactory()
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            parts = channel.topic.split("/")  # /fish/<id>/<topic>
+            if channel.topic == "/chart":
+                grid = decoders.decoder_for(channel.message_encoding, schema)(message.data)
+                cells = np.frombuffer(grid.data, np.uint8).reshape(-1, grid.column_count, grid.cell_stride)
+                occupancy = cells[::-1, :, 0]  # the occupancy field comes first; the Grid's rows run south first
+            if len(parts) != 4 or parts[1] != "fish" or not parts[2].isdigit() or parts[3] not in ("pose", "plan"):
+                continue
+            fid = int(parts[2])
+            msg = decoders.decoder_for(channel.message_encoding, schema)(message.data)
+            if parts[3] == "pose":
+                tracks.setdefault(fid, []).append(rc(msg.latitude, msg.longitude))
+            elif parts[3] == "plan":
+                lines = [f for f in json.loads(msg.geojson)["features"] if f["geometry"]["type"] == "LineString"]
+                if lines:
+                    plans[fid] = [rc(lat, lon) for lon, lat in lines[-1]["geometry"]["coordinates"]]
+    return tracks, plans, occupancy
