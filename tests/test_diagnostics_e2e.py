@@ -23,20 +23,21 @@ def scenario(sim: str) -> str:
     return grid_toml(5, 5) + "\n[[fish]]\nid = 1\nstart = [0, 0]\nheading_deg = 90.0\n\n[sim]\n" + sim
 
 
-def start(tmp_path, procs, scenario_text: str, fleet_text: str, base: int):
-    (tmp_path / "scenario.toml").write_text(scenario_text)
-    (tmp_path / "fleet.toml").write_text(fleet_text)
+def start(tmp_path, procs, sim: str, companion: str = "", fish: int = 1):
+    """The emulator (one fish, system id 1) and a companion for fish ``fish`` connected to it; the companion."""
+    base = free_port_base(1)
+    fleet = fleet_toml("diag", 5, 5, [(fish, (4, 4))], base, f"tcp/127.0.0.1:{free_port()}", planner=companion)
+    fleet = fleet.replace(f"tcp:127.0.0.1:{base + 10 * (fish - 1)}", f"tcp:127.0.0.1:{base}")
+    (tmp_path / "scenario.toml").write_text(scenario(sim))
+    (tmp_path / "fleet.toml").write_text(fleet)
     procs.emulator(tmp_path / "scenario.toml", base_port=base, speedup=8, name="sitl")
-    return procs.companion(tmp_path / "fleet.toml")
+    return procs.companion(tmp_path / "fleet.toml"), base
 
 
 def test_a_vehicle_with_another_system_id_is_named_once_and_the_companion_keeps_trying(tmp_path):
-    base = free_port_base(1)
-    # fish 2's companion pointed at a vehicle still at system id 1, as a second ArduSub SITL starts
-    fleet = fleet_toml("diag", 5, 5, [(2, (4, 4))], base, f"tcp/127.0.0.1:{free_port()}")
-    fleet = fleet.replace(f"tcp:127.0.0.1:{base + 10}", f"tcp:127.0.0.1:{base}")
     with launch() as procs:
-        comp = start(tmp_path, procs, scenario("ekf_origin_delay_s = 1.0\n"), fleet, base)
+        # fish 2's companion pointed at a vehicle still at system id 1, as a second ArduSub SITL starts
+        comp, base = start(tmp_path, procs, "ekf_origin_delay_s = 1.0\n", fish=2)
         line = comp.wait_for("sends heartbeats from system", 30)
         with pytest.raises(LaunchError):  # watched 3 s longer: no second line
             comp.wait_count("sends heartbeats from system", 2, timeout_s=3)
@@ -45,11 +46,8 @@ def test_a_vehicle_with_another_system_id_is_named_once_and_the_companion_keeps_
 
 
 def test_a_position_that_stays_invalid_is_explained_once(tmp_path):
-    base = free_port_base(1)
-    fleet = fleet_toml("diag", 5, 5, [(1, (4, 4))], base, f"tcp/127.0.0.1:{free_port()}",
-                       planner="[companion]\nposition_timeout_s = 3.0\n")
     with launch() as procs:
-        comp = start(tmp_path, procs, scenario("ekf_origin_delay_s = 3600.0\n"), fleet, base)
+        comp, _ = start(tmp_path, procs, "ekf_origin_delay_s = 3600.0\n", "[companion]\nposition_timeout_s = 3.0\n")
         line = comp.wait_for("position still not valid", 30)
         with pytest.raises(LaunchError):
             comp.wait_count("position still not valid", 2, timeout_s=3)
@@ -59,11 +57,9 @@ def test_a_position_that_stays_invalid_is_explained_once(tmp_path):
 
 
 def test_auto_refused_for_longer_than_the_timeout_is_explained_once_and_retried(tmp_path):
-    base = free_port_base(1)
-    fleet = fleet_toml("diag", 5, 5, [(1, (4, 4))], base, f"tcp/127.0.0.1:{free_port()}",
-                       planner="[companion]\nauto_timeout_s = 3.0\n")
     with launch() as procs:
-        comp = start(tmp_path, procs, scenario("ekf_origin_delay_s = 1.0\nauto_refused_s = 3600.0\n"), fleet, base)
+        comp, _ = start(tmp_path, procs, "ekf_origin_delay_s = 1.0\nauto_refused_s = 3600.0\n",
+                        "[companion]\nauto_timeout_s = 3.0\n")
         line = comp.wait_for("has refused AUTO", 60)
         comp.wait_for("AUTO still refused", 60)  # planned, uploaded and refused again: said quietly
     assert "fish 1: the vehicle has refused AUTO for 3 s (" in line and "retrying" in line

@@ -24,6 +24,7 @@ from mavfakes import GRID10, FakeVehicle, Ground, until
 from mavfakes import grid10_mission as mission
 from procs import ROOT, Proc, free_port_base, python_module
 
+from companion.fleetview import rejected_count
 from companion.grid import GridSpec
 from companion.mavlink import MODE_MANUAL, mavlink
 from companion.mavlink.link import VehicleLink
@@ -358,6 +359,9 @@ def test_link_survives_the_corpus_counts_rejections_and_keeps_a_sane_state(corpu
             # every position, attitude, local position and home in the corpus is nonsense (off the globe or
             # non-finite), except the few whose random values happen to be sane: those are the upper bound
             assert 0 < stats["bad_values"] <= insane
+            # the monitor's rejected column counts exactly these: a fuzzed link shows them all
+            rejected = rejected_count({"link": stats})
+            assert rejected == stats["bad_data"] + stats["foreign_system"] + stats["bad_values"] >= bad + foreign // 2
             assert _finite_position(s.position) and abs(s.position.lat - HOME[0]) < 0.01
             assert s.home is not None and (s.home.lat, s.home.lon) == HOME
             assert s.heading_deg is None or math.isfinite(s.heading_deg)
