@@ -162,10 +162,15 @@ async def _offer_only(port: int, subprotocol: str) -> str:
 def test_a_foxglove_client_sees_every_topic_subscribes_to_a_pose_and_receives_it(tmp_path):
     port = free_port()
     with FleetRun(tmp_path, ROWS, COLS, np.zeros((ROWS, COLS), bool), FISH) as run:
-        monitor = run.procs.monitor(run.configs[0], foxglove=f"127.0.0.1:{port}", name="monitor")
+        monitor = run.procs.monitor(run.configs[0], foxglove=f"127.0.0.1:{port}", mcap=tmp_path / "live.mcap",
+                                    name="monitor")
         assert f"ws://127.0.0.1:{port}" in monitor.wait_for("Foxglove live view")
         channels, payloads = asyncio.run(_foxglove_client(port, "/fish/1/pose", want=3, timeout_s=60))
         refused = asyncio.run(_offer_only(port, "foxglove.websocket.v1"))
+        assert monitor.stop() == 0  # SIGTERM: the recording is finished, its summary written
+    with open(tmp_path / "live.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count > 0
     expected = {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate", "/chart": "foxglove.Grid"}
     for fid in GOALS:
         expected.update({f"/fish/{fid}/pose": "foxglove.LocationFix", f"/fish/{fid}/plan": "foxglove.GeoJSON",
