@@ -40,19 +40,14 @@ DEMO_TIMEOUT_S = 120
 def read_mcap(path) -> dict[str, list[tuple[str, int, object]]]:
     """Every message of an MCAP file by topic: (schema name, log time ns, decoded message), in log-time order."""
     out: dict[str, list] = {}
+    decoders = DecoderFactory()  # one per file: it keeps the message classes by the file's schema ids
     with open(path, "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(log_time_order=True):
-            decoded = json.loads(message.data) if channel.message_encoding == "json" else _decode(schema, message.data)
+            decoded = json.loads(message.data) if channel.message_encoding == "json" else \
+                decoders.decoder_for("protobuf", schema)(message.data)
             out.setdefault(channel.topic, []).append((schema.name if schema else "", message.log_time, decoded))
     return out
-
-
-_decoders = DecoderFactory()
-
-
-def _decode(schema: Schema, data: bytes):
-    return _decoders.decoder_for("protobuf", schema)(data)
 
 
 def cell_of(fix) -> tuple[int, int]:
@@ -178,7 +173,8 @@ def test_a_foxglove_client_sees_every_topic_subscribes_to_a_pose_and_receives_it
     assert {t: c["schemaName"] for t, c in channels.items()} == expected
     pose = channels["/fish/1/pose"]
     schema = Schema(id=1, name=pose["schemaName"], encoding="protobuf", data=base64.b64decode(pose["schema"]))
-    fixes = [_decode(schema, p) for p in payloads]
+    decode = DecoderFactory().decoder_for("protobuf", schema)
+    fixes = [decode(p) for p in payloads]
     assert len(fixes) == 3 and all(SPEC.contains(cell_of(f)) and math.isfinite(f.altitude) for f in fixes)
     assert fixes[0].altitude == -2.0  # 2 m deep
     assert refused == "refused 400"  # foxglove-sdk 0.30's server speaks only foxglove.sdk.v1
