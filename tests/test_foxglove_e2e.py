@@ -93,7 +93,9 @@ def test_the_demo_recording_has_every_fish_on_the_well_known_schemas_following_i
             _, near = true[int(np.argmin(np.abs(times - seconds(fix))))]
             (r, c), (tr, tc) = cell_of(fix), cell_of(near)
             off.append(max(abs(r - tr), abs(c - tc)))
-        assert len(poses) > 10 and max(off) <= 1, off
+        # the diagonal (12.7 m at 0.8 m/s) takes about 4 s of wall time at the demo's speedup 4, and poses
+        # come at 2 Hz of wall time: some 8 of them, fewer on a loaded machine; 5 still make a track
+        assert len(poses) >= 5 and max(off) <= 1, off
         lines = [f for _, _, m in plans for f in json.loads(m.geojson)["features"]
                  if f["geometry"]["type"] == "LineString"]
         lon, lat = lines[-1]["geometry"]["coordinates"][-1]
