@@ -48,32 +48,22 @@ class MissionDownload(Transfer):
     (['MISSION_REQUEST_LIST'], 'SENT_LIST')
     """
 
+    IDLE, DONE, FAILED, KIND = DownloadState.IDLE, DownloadState.DONE, DownloadState.FAILED, "download"
+
     def __init__(self, endpoints: Endpoints, mission_type: int = MISSION_TYPE) -> None:
         super().__init__(endpoints, mission_type)
         self.state = DownloadState.IDLE
         self.items: list[MissionItem] = []
         self.count: int | None = None
 
-    @property
-    def done(self) -> bool:
-        return self.state in (DownloadState.DONE, DownloadState.FAILED)
-
-    @property
-    def ok(self) -> bool:
-        return self.state is DownloadState.DONE
-
     def start(self, now: float) -> list:
         """Send MISSION_REQUEST_LIST."""
-        if self.state is not DownloadState.IDLE:
-            raise RuntimeError(f"download already started (state {self.state.name})")
-        self.state = DownloadState.SENT_LIST
-        self._progress(now)
-        self._resend_at = now + ITEM_TIMEOUT_S
+        self._begin(DownloadState.SENT_LIST, now, ITEM_TIMEOUT_S)
         return [self._list_msg()]
 
     def on_message(self, msg, now: float) -> list:
         """Handle a message from the vehicle; non-mission and foreign messages are ignored."""
-        if self.done or self.state is DownloadState.IDLE or not self.endpoints.accepts(msg, self.mission_type):
+        if self._ignores(msg):
             return []
         kind = msg.get_type()
         if kind == "MISSION_COUNT":

@@ -32,6 +32,8 @@ with probability 1 - 0.7 * 0.7 = 0.51, six in a row with 0.51**6 ~ 1.8 %, and a
 
 from __future__ import annotations
 
+import enum
+
 from dataclasses import dataclass
 
 from companion.mavlink import COMPANION_COMPONENT, mavlink
@@ -105,6 +107,32 @@ class Transfer:
         self.error: str | None = None
         self._stall_at = 0.0
         self._resend_at = 0.0
+
+    # the subclass's states that begin and end a transfer (members of its own state Enum)
+    IDLE: enum.Enum
+    DONE: enum.Enum
+    FAILED: enum.Enum
+    KIND = "transfer"  # what the transfer is called in errors
+
+    @property
+    def done(self) -> bool:
+        return self.state in (self.DONE, self.FAILED)
+
+    @property
+    def ok(self) -> bool:
+        return self.state is self.DONE
+
+    def _begin(self, state: enum.Enum, now: float, resend_s: float) -> None:
+        """Leave IDLE for ``state``: the first message goes out at ``now``, again after ``resend_s``."""
+        if self.state is not self.IDLE:
+            raise RuntimeError(f"{self.KIND} already started (state {self.state.name})")
+        self.state = state
+        self._progress(now)
+        self._resend_at = now + resend_s
+
+    def _ignores(self, msg) -> bool:
+        """Guard clauses: not under way, or not the vehicle's answer about this mission type."""
+        return self.done or self.state is self.IDLE or not self.endpoints.accepts(msg, self.mission_type)
 
     def _progress(self, now: float) -> None:
         self.retries = 0

@@ -92,6 +92,8 @@ class MissionUpload(Transfer):
     (0, 1)
     """
 
+    IDLE, DONE, FAILED, KIND = UploadState.IDLE, UploadState.DONE, UploadState.FAILED, "upload"
+
     def __init__(self, items: Sequence[MissionItem], endpoints: Endpoints, mission_type: int = MISSION_TYPE) -> None:
         super().__init__(endpoints, mission_type)
         self.items = list(items)
@@ -103,26 +105,14 @@ class MissionUpload(Transfer):
         self._verify: MissionDownload | None = None
         self._pending_error: str | None = None
 
-    @property
-    def done(self) -> bool:
-        return self.state in (UploadState.DONE, UploadState.FAILED)
-
-    @property
-    def ok(self) -> bool:
-        return self.state is UploadState.DONE
-
     def start(self, now: float) -> list:
         """Send MISSION_COUNT."""
-        if self.state is not UploadState.IDLE:
-            raise RuntimeError(f"upload already started (state {self.state.name})")
-        self.state = UploadState.SENT_COUNT
-        self._progress(now)
-        self._resend_at = now + COUNT_RESEND_S
+        self._begin(UploadState.SENT_COUNT, now, COUNT_RESEND_S)
         return [self._count_msg()]
 
     def on_message(self, msg, now: float) -> list:
         """Handle a message from the vehicle; non-mission and foreign messages are ignored."""
-        if self.done or self.state is UploadState.IDLE or not self.endpoints.accepts(msg, self.mission_type):
+        if self._ignores(msg):
             return []
         if self.state is UploadState.VERIFYING:
             return self._verify_step(self._verify.on_message(msg, now))
