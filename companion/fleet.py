@@ -173,7 +173,16 @@ class Peer:
 
 
 class FleetState:
-    """The latest plan, pose and liveliness of every fish, shared by the local agents (thread-safe)."""
+    """The latest plan, pose and liveliness of every fish, shared by the local agents (thread-safe).
+
+    Writers take the lock; readers do not. Every agent reads the fleet on
+    every plan it hears and every tick, and with 64 fish in one process the
+    readers queued on the lock behind each other (a sixth of a profiled
+    64-fish run was spent waiting there). Each read is one reference read of a
+    `Peer` attribute, or a copy of ``peers``' values, which the interpreter
+    does atomically; a `Peer` is created under the lock and never removed, and
+    a write replaces a whole plan or pose, never part of one.
+    """
 
     def __init__(self, priorities: dict[int, int], release_after_s: float):
         self._lock = threading.Lock()
@@ -186,9 +195,14 @@ class FleetState:
         return self._priorities.get(fish, fish)
 
     def _peer(self, fish: int) -> Peer:
+        """The fish's `Peer`, created if new (call with the lock held)."""
         if fish not in self.peers:
             self.peers[fish] = Peer(fish, self.priority(fish))
         return self.peers[fish]
+
+    def _all(self) -> list[Peer]:
+        """A snapshot of the peers, taken without the lock."""
+        return list(self.peers.values())
 
     def update_plan(self, plan: Plan) -> bool:
         """Keep a plan if it is newer than the one held; False (and counted) for a stale seq."""
@@ -204,21 +218,23 @@ class FleetState:
     def waiting_for(self, fish: int, live_only: bool = False) -> list[int]:
         """The fleet's fish that outrank ``fish`` and have published no plan yet (in priority order);
         ``live_only``: only those heard from (a pose or a plan) and not gone from the bus."""
-        with self._lock:
-            ahead = [f for f in self._priorities
-                     if outranks(self.priority(f), f, self.priority(fish), fish)
-                     and (f not in self.peers or self.peers[f].plan is None)
-                     and (not live_only or (f in self.peers and self.peers[f].alive))]
+        peers = dict(self.peers)
+        ahead = [f for f in self._priorities
+                 if outranks(self.priority(f), f, self.priority(fish), fish)
+                 and (f not in peers or peers[f].plan is None)
+                 and (not live_only or (f in peers and peers[f].alive))]
         return sorted(ahead, key=lambda f: (self.priority(f), f))
 
     def latest_plan(self, fish: int) -> Plan | None:
-        with self._lock:
-            peer = self.peers.get(fish)
-            return None if peer is None else peer.plan
+        peer = self.peers.get(fish)
+        return None if peer is None else peer.plan
 
     def update_pose(self, pose: dict) -> None:
-        with self._lock:
-            self._peer(pose["fish"]).pose = pose
+        peer = self.peers.get(pose["fish"])
+        if peer is None:
+            with self._lock:
+                peer = self._peer(pose["fish"])
+        peer.pose = pose
 
     def set_alive(self, fish: int, alive: bool, now: float | None = None) -> None:
         with self._lock:
@@ -234,8 +250,7 @@ class FleetState:
 
     def latest_plans(self, exclude: int) -> list[Plan]:
         """The latest plan of every fish but ``exclude``."""
-        with self._lock:
-            return [p.plan for p in self.peers.values() if p.fish != exclude and p.plan is not None]
+        return [p.plan for p in self._all() if p.fish != exclude and p.plan is not None]
 
     def respects_all(self, fish: int, plan: Plan) -> bool:
         """Whether fish must keep clear of all of another fish's plan: that fish outranks it or is not moving."""
@@ -250,19 +265,16 @@ class FleetState:
         now_mono = time.monotonic() if now_mono is None else now_mono
         if plan.fish == fish or not plan.cells:
             return None
-        with self._lock:
-            peer = self._peer(plan.fish)
-            if peer.lost_since is not None and now_mono - peer.lost_since > self.release_after_s:
-                return None  # released: its last plan no longer holds its cells
+        peer = self.peers.get(plan.fish)
+        if peer is not None and peer.lost_since is not None and now_mono - peer.lost_since > self.release_after_s:
+            return None  # released: its last plan no longer holds its cells
         if self.respects_all(fish, plan):
             return plan
         return None if commit_until is None else committed(plan, commit_until)
 
     def positions(self, exclude: int) -> list[Cell]:
         """Last known cells of the other fish (their sonar echoes are not obstacles)."""
-        with self._lock:
-            return [(p.pose["row"], p.pose["col"]) for p in self.peers.values()
-                    if p.fish != exclude and p.pose is not None]
+        return [(p.pose["row"], p.pose["col"]) for p in self._all() if p.fish != exclude and p.pose is not None]
 
     # ---- the rules between one fish's plan and the others' -----------------
 
