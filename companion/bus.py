@@ -35,6 +35,7 @@ from typing import NamedTuple
 import zenoh
 
 from companion.grid import Cell, GridSpec, path_length
+from companion.track import Stop, timed_track
 
 log = logging.getLogger(__name__)
 
@@ -172,7 +173,9 @@ class Plan:
     last cell from its time on, or until ``until`` for the committed part of a
     plan (`companion.fleet.committed`; never on the wire). ``planned_round``
     names the plans (fish id as a string -> seq) the route was made round;
-    None where that is not known (a mission adopted after a restart).
+    None where that is not known (a mission adopted after a restart). A
+    published moving plan's track is ``timed_track(stops)`` less its first
+    ``skipped`` cells (`companion.compact`, which carries the stops instead).
     """
 
     fleet: str
@@ -190,6 +193,8 @@ class Plan:
     replans: int = 0
     planned_round: dict[str, int] | None = None
     until: float | None = None
+    stops: tuple[Stop, ...] = ()
+    skipped: int = 0
 
     @property
     def moving(self) -> bool:
@@ -225,9 +230,9 @@ def waypoint(spec: GridSpec, cell: Cell) -> Waypoint:
 
 
 def route_plan(fleet: str, fish: int, seq: int, stamp: float, result, goal: Cell, spec: GridSpec,
-               cells: list[Cell], times: list[float], replans: int,
-               planned_round: dict[str, int] | None) -> Plan:
-    """A moving plan from a `companion.planner.PlanResult` and the track the fish sweeps along it."""
+               stops: tuple[Stop, ...], replans: int, planned_round: dict[str, int] | None) -> Plan:
+    """A moving plan from a `companion.planner.PlanResult` and the stops the fish swims through."""
+    cells, times = timed_track(list(stops))
     r = result
     return Plan(
         fleet=fleet, fish=fish, seq=seq, stamp=stamp, status=MOVING, start=tuple(r.cells[0]), goal=goal,
@@ -236,7 +241,7 @@ def route_plan(fleet: str, fish: int, seq: int, stamp: float, result, goal: Cell
         planner={"algorithm": r.params.get("algorithm", "aco"), "ants": r.params.get("ants"),
                  "iterations": r.params.get("iterations"), "best_iteration": r.best_iteration,
                  "rho_final": r.rho_final, "elapsed_s": r.elapsed_s},
-        replans=replans, planned_round=planned_round)
+        replans=replans, planned_round=planned_round, stops=tuple(stops))
 
 
 def still_plan(fleet: str, fish: int, seq: int, stamp: float, status: str, cell: Cell, held: set[Cell],

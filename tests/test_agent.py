@@ -204,7 +204,8 @@ def test_a_fish_that_stopped_right_ahead_stops_this_one_at_once(tmp_path):
     stuck = Plan("t", 1, 7, T0, "no_path", (2, 1), (9, 4), ((2, 1),), (T0,))
     f.fleet.update_plan(stuck)
     done = f.run(f.handle(ev.PlanHeard, stuck))
-    assert done == [ev.Stop("fish 1 no_path at [2, 1], 1.1 s ahead", 0.0)]
+    # fish 2 enters [2, 1] 1.25 s after setting off, 1.15 s from now
+    assert done == [ev.Stop("fish 1 no_path at [2, 1], 1.2 s ahead", 0.0)]
     assert f.core.mem.replan.due == pytest.approx(100.1) and f.core.mem.replan.urgent_at == -math.inf
 
 

@@ -22,12 +22,11 @@ with their models: fleet rules in `companion.fleet`, moving obstacles in
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 
-from companion import bus
+from companion import bus, compact
 from companion.agent import events as ev
 from companion.agent.diagnose import Diagnostics
 from companion.agent.geofence import Geofence
@@ -232,8 +231,8 @@ class FishCore:
         if abs(lag) <= max(RETIME_SHARE * self.mem.margin_s, RETIME_MIN_S) or k + 1 >= len(plan.cells):
             return []
         self.mem.route.schedule.shifted(lag)
-        self.mem.route.plan = dataclasses.replace(plan, seq=self.mem.next_seq(), stamp=now, cells=plan.cells[k:],
-                                              times=tuple(t + lag for t in plan.times[k:]))
+        # the stops re-timed, not the cells: receivers of the compact form sweep the same track from them
+        self.mem.route.plan = compact.retimed(plan, self.mem.next_seq(), now, lag, skip=k)
         actions = [self.mem.publish(view, self.mem.route.plan)]
         self.voyage.replan_if_conflicting(view, f"running {lag:+.1f} s off schedule")
         return actions

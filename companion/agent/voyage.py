@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from companion import bus
+from companion import bus, compact
 from companion.agent import events as ev
 from companion.agent.memory import FishMemory, FishState, Route
 from companion.config import FleetConfig
@@ -192,10 +192,11 @@ class Voyage:
 
     def _adopt(self, view: ev.VehicleView, result: PlanResult, swum, last_seq: int) -> list:
         """Make ``result``, swum along the stops ``swum``, the fish's route and publish it."""
-        track, times = timed_track(swum)
-        plan = bus.route_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), view.fleet_s, result, self.mem.goal,
-                              self.mem.spec, track, times, self.mem.replans, self.mem.planned_round)
-        self.mem.route = Route(plan, track, Schedule(swum), last_seq)
+        # the published track is swept from the quantized stops, as every receiver of the compact form sweeps it
+        stamp, stops = compact.quantize(view.fleet_s, swum)
+        plan = bus.route_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), stamp, result, self.mem.goal,
+                              self.mem.spec, stops, self.mem.replans, self.mem.planned_round)
+        self.mem.route = Route(plan, list(plan.cells), Schedule(list(stops)), last_seq)
         return [self.mem.publish(view, plan)]
 
     def replan_if_conflicting(self, view: ev.VehicleView, why: str) -> None:
@@ -210,7 +211,8 @@ class Voyage:
         """Publish a plan that holds ``cell`` and every cell within `TRACK_HALFWIDTH_CELLS` of where the
         fish is, for good (a fish stops anywhere in its cell)."""
         held = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
-        plan = bus.still_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), view.fleet_s, status, cell, held,
+        stamp = compact.quantized_stamp(view.fleet_s)
+        plan = bus.still_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), stamp, status, cell, held,
                               self.mem.goal, self.mem.spec, self.mem.replans)
         self.mem.route = Route(plan, [], None, 0)
         return [self.mem.publish(view, plan)]
