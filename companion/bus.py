@@ -8,9 +8,10 @@ Key space::
     shoal/<fleet>/fish/<id>/status      state changes
     shoal/<fleet>/fish/<id>/alive       liveliness token
 
-Every payload is UTF-8 JSON, encoding application/json, with a ``schema``
-field. The builders and validators below are the one definition of each
-schema: writers, readers and tests all use them. Readers ignore unknown fields.
+Every payload there is UTF-8 JSON, encoding application/json, with a ``schema``
+field; ``cplan`` and ``cpose`` beside them are binary (`companion.compact`). The
+builders and validators below are the one definition of each JSON schema:
+writers, readers and tests all use them. Readers ignore unknown fields.
 Inside the companion a plan is a `Plan` value; `Plan.payload` and
 `Plan.from_payload` are its only conversions to and from the wire.
 
@@ -21,8 +22,6 @@ drains `Bus.inbox` on its own thread.
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import json
 import logging
 import math
@@ -35,6 +34,7 @@ from typing import NamedTuple
 import zenoh
 
 from companion.grid import Cell, GridSpec, path_length
+from companion.signing import sign, verify
 from companion.track import Stop, timed_track
 
 log = logging.getLogger(__name__)
@@ -304,30 +304,6 @@ def encode(d: dict) -> bytes:
 
 
 # --------------------------------------------------------------------------
-# Authenticated plans (fleet key): HMAC-SHA256 over the payload without its tag
-# --------------------------------------------------------------------------
-
-
-def sign(d: dict, fleet_key: bytes) -> dict:
-    """Add ``tag``: hex HMAC-SHA256 of the canonical JSON of the payload without ``tag``."""
-    body = {k: v for k, v in d.items() if k != "tag"}
-    d["tag"] = hmac.new(fleet_key, _canonical(body), hashlib.sha256).hexdigest()
-    return d
-
-
-def verify(d: dict, fleet_key: bytes) -> bool:
-    tag = d.get("tag")
-    if not isinstance(tag, str):
-        return False
-    body = {k: v for k, v in d.items() if k != "tag"}
-    return hmac.compare_digest(tag, hmac.new(fleet_key, _canonical(body), hashlib.sha256).hexdigest())
-
-
-def _canonical(d: dict) -> bytes:
-    return json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("utf-8")
-
-
-# --------------------------------------------------------------------------
 # Session
 # --------------------------------------------------------------------------
 
@@ -375,6 +351,9 @@ class Bus:
         a valid tag are rejected.
     """
 
+    served = ("plan",)  # the plan topics this bus publishes, and answers queries on
+    queried = ("plan",)  # the plan topics a late joiner's query asks
+
     def __init__(self, session: zenoh.Session, fleet: str, fleet_key: bytes | None = None):
         self.session = session
         self.fleet = fleet
@@ -382,9 +361,9 @@ class Bus:
         self.inbox: queue.Queue[Message] = queue.Queue()
         self.rejected: dict[str, int] = {}
         self._lock = threading.Lock()
-        self._latest: dict[int, bytes] = {}
+        self._latest: dict[tuple[int, str], tuple[bytes, str]] = {}  # (fish, topic) -> payload, encoding
         self._tokens: dict[int, object] = {}
-        self._queryables: dict[int, object] = {}
+        self._queryables: dict[tuple[int, str], object] = {}
         self._publishers: dict[tuple[int, str], object] = {}
         base = f"shoal/{fleet}/fish"
         self._subs = [
@@ -397,53 +376,68 @@ class Bus:
     def announce(self, fish: int) -> None:
         """Declare fish's liveliness token and its plan queryable."""
         self._tokens[fish] = self.session.liveliness().declare_token(key(self.fleet, fish, "alive"))
-        k = key(self.fleet, fish, "plan")
-        self._queryables[fish] = self.session.declare_queryable(k, lambda q, k=k, f=fish: self._on_query(q, k, f))
+        for topic in self.served:
+            k = key(self.fleet, fish, topic)
+            self._queryables[(fish, topic)] = self.session.declare_queryable(
+                k, lambda q, k=k, f=fish, t=topic: self._on_query(q, k, (f, t)))
 
     def withdraw(self, fish: int) -> None:
-        for store in (self._tokens, self._queryables):
-            obj = store.pop(fish, None)
+        token = self._tokens.pop(fish, None)
+        for obj in [token] + [self._queryables.pop(k) for k in list(self._queryables) if k[0] == fish]:
             if obj is not None:
                 obj.undeclare()
 
     def publish(self, topic: str, d: dict) -> None:
         """Publish a payload dict (its ``fish`` names the key); plans are signed and kept for queries."""
-        fish = d["fish"]
         if topic == "plan" and self.fleet_key:
             sign(d, self.fleet_key)
-        payload = encode(d)
-        if topic == "plan":
+        self._put(d["fish"], topic, encode(d), JSON)
+
+    def publish_plan(self, plan: Plan) -> None:
+        self.publish("plan", plan.payload())
+
+    def _put(self, fish: int, topic: str, payload: bytes, encoding: str) -> None:
+        if plan := topic in self.served:
             with self._lock:
-                self._latest[fish] = payload
+                self._latest[(fish, topic)] = payload, encoding
         pub = self._publishers.get((fish, topic))
         if pub is None:
-            pub = self.session.declare_publisher(key(self.fleet, fish, topic), encoding=JSON)
+            # nothing repeats a plan: it must not be dropped for a full queue (poses are, and come again)
+            blocking = {"congestion_control": zenoh.CongestionControl.BLOCK} if plan else {}
+            pub = self.session.declare_publisher(key(self.fleet, fish, topic), encoding=encoding, **blocking)
             self._publishers[(fish, topic)] = pub
         pub.put(payload)
 
     def query_plans(self, timeout_s: float = QUERY_TIMEOUT_S) -> list[dict]:
         """The latest plan of every fish that serves one (a late joiner's view of the fleet)."""
         out = []
-        for reply in self.session.get(f"shoal/{self.fleet}/fish/*/plan", timeout=timeout_s):
-            if reply.ok is None:
-                continue
-            msg = self._parse(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
-            if msg is not None and msg.topic == "plan":
-                out.append(msg.data)
+        for topic in self.queried:
+            for reply in self.session.get(f"shoal/{self.fleet}/fish/*/{topic}", timeout=timeout_s):
+                msg = None if reply.ok is None else self._parse(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+                if msg is not None and msg.topic == "plan":
+                    out.append(msg.data)
         return out
+
+    def ask_plan(self, fish: int, timeout_s: float = QUERY_TIMEOUT_S) -> None:
+        """Ask for one fish's latest plan (it joined, or its link came back): it arrives in the inbox."""
+        for topic in self.queried:
+            self.session.get(key(self.fleet, fish, topic), self._on_reply, timeout=timeout_s)
 
     # ---- incoming (Zenoh threads: parse and enqueue only) -------------------
 
-    def _on_query(self, query, k: str, fish: int) -> None:
+    def _on_query(self, query, k: str, latest: tuple[int, str]) -> None:
         with self._lock:
-            payload = self._latest.get(fish)
+            payload = self._latest.get(latest)
         if payload is not None:
-            query.reply(k, payload, encoding=JSON)
+            query.reply(k, payload[0], encoding=payload[1])
+
+    def _on_reply(self, reply) -> None:
+        if reply.ok is not None:
+            self._on_sample(reply.ok)
 
     def _on_sample(self, sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
-            return
-        msg = self._parse(str(sample.key_expr), sample.payload.to_bytes())
+        msg = None if sample.kind != zenoh.SampleKind.PUT else self._parse(str(sample.key_expr),
+                                                                           sample.payload.to_bytes())
         if msg is not None:
             self.inbox.put(msg)
 

@@ -46,7 +46,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 
-from companion.bus import MOVING, SCHEMA_POSE, PayloadError, Plan, validate_pose, waypoint
+from companion.bus import MOVING, SCHEMA_POSE, Bus, Message, PayloadError, Plan, parse_key, validate_pose, waypoint
 from companion.grid import Cell, GridSpec, centre, path_length
 from companion.track import Stop, timed_track
 
@@ -438,3 +438,48 @@ def decode_pose(data: bytes, fleet: str, fish: int) -> dict:
          "row": row, "col": col, "state": POSE_STATES[flags & 7], "link": "lost" if flags & 8 else "ok",
          "armed": bool(flags & 16), "mode": mode}
     return validate_pose(d)
+
+
+# --------------------------------------------------------------------------
+# On the bus: decoded into the messages of the JSON topics, so that every reader takes either form
+# --------------------------------------------------------------------------
+
+
+class ThinBus(Bus):
+    """A `Bus` that also reads the compact topics into the same messages (a companion hears both forms),
+    and with ``write`` (``[zenoh] plan_encoding = "compact"``) publishes plans and poses compact too,
+    beside the JSON ones that local subscribers read (see docs/interfaces.md for keeping those off a
+    thin link).
+
+    ``spec`` is the fleet's grid: a compact plan is rebuilt on it, and refused where it runs off it.
+    """
+
+    queried = ("plan", "cplan")
+
+    def __init__(self, session, fleet: str, spec: GridSpec, fleet_key: bytes | None = None, write: bool = False):
+        self.spec, self.write = spec, write
+        self.served = ("plan", "cplan") if write else ("plan",)
+        super().__init__(session, fleet, fleet_key)
+
+    def publish(self, topic: str, d: dict) -> None:
+        super().publish(topic, d)
+        if topic == "pose" and self.write:
+            self._put(d["fish"], "cpose", encode_pose(d), ENCODING)
+
+    def publish_plan(self, plan: Plan) -> None:
+        super().publish_plan(plan)
+        if self.write:
+            self._put(plan.fish, "cplan", encode_plan(plan, self.fleet_key), ENCODING)
+
+    def _parse(self, k: str, payload: bytes) -> Message | None:
+        parsed = parse_key(k)
+        if parsed is None or parsed[2] not in TOPICS:
+            return super()._parse(k, payload)
+        _, fish, topic = parsed  # the subscriptions and queries are on this fleet's keys only
+        try:
+            if topic == "cplan":
+                return Message("plan", fish, decode_plan(payload, self.fleet, fish, self.spec, self.fleet_key).payload())
+            return Message("pose", fish, decode_pose(payload, self.fleet, fish))
+        except PayloadError as exc:
+            self._reject(TOPICS[topic], f"{k}: {exc}")
+            return None

@@ -262,6 +262,7 @@ class ZenohConfig:
     connect: tuple[str, ...] = ()
     config_file: Path | None = None
     fleet_key: bytes | None = None
+    plan_encoding: str = "json"  # "compact": plans and poses also in the compact form (companion.compact)
 
 
 @dataclass(frozen=True)
@@ -363,6 +364,7 @@ def _parse_zenoh(t: Table) -> ZenohConfig:
         connect=connect,
         config_file=config_file,
         fleet_key=read_key(z, "fleet_key", min_len=16),
+        plan_encoding=z.str("plan_encoding", d.plan_encoding, choices={"json", "compact"}),
     )
 
 

@@ -22,6 +22,7 @@ import threading
 import numpy as np
 
 from companion import bus as busmod
+from companion import compact
 from companion.agent.executor import FishAgent
 from companion.config import ConfigError, FleetConfig, load_fleet
 from companion.fleet import FleetState
@@ -51,9 +52,12 @@ class Companion:
                 log.info("zenoh: client mode, waiting for a router at %s", ", ".join(z.connect) or "(none configured)")
             self.session = zenoh.open(busmod.zenoh_config(z.mode, z.listen, z.connect, z.config_file,
                                                           wait_for_router=True))
-            self.bus = busmod.Bus(self.session, cfg.fleet, z.fleet_key)
+            # every companion reads both forms; it writes the compact one where the fleet's config says
+            self.bus = compact.ThinBus(self.session, cfg.fleet, cfg.grid, z.fleet_key,
+                                       write=z.plan_encoding == "compact")
         self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus) for f in cfg.fish]
         self.local_ids = {f.id for f in cfg.fish}
+        self._forwarded: dict[int, int] = {}  # local fish -> the seq of its plan last handed to its siblings
         self.stop = threading.Event()
 
     def run(self) -> None:
@@ -91,12 +95,16 @@ class Companion:
             self.fleet_state.set_alive(msg.fish, msg.data["alive"])
             if msg.fish not in self.local_ids:
                 log.info("fish %d %s the bus", msg.fish, "joined" if msg.data["alive"] else "left")
+                if msg.data["alive"]:
+                    # its latest plan, which nothing repeats: it joined, or its link (or ours) came back
+                    self.bus.ask_plan(msg.fish)
             return
         others = [a for a in self.agents if a.fish.id != msg.fish]
         if msg.topic == "plan":
             plan = busmod.Plan.from_payload(msg.data)
-            # a local fish's plan is already in the fleet state; its siblings still need to hear of it
-            if self.fleet_state.update_plan(plan) or msg.fish in self.local_ids:
+            # a local fish's plan is already in the fleet state; its siblings still need to hear of it,
+            # once (it comes back in both forms where the compact one is written)
+            if self.fleet_state.update_plan(plan) or self._new_local(plan):
                 for a in others:
                     a.events.put(("plan", plan))
         elif msg.topic == "pose" and msg.fish not in self.local_ids:
@@ -104,6 +112,12 @@ class Companion:
         elif msg.topic == "obstacles" and (msg.data.get("cells") or msg.data.get("cleared")):
             for a in others:
                 a.events.put(("obstacles", msg.data))
+
+    def _new_local(self, plan: busmod.Plan) -> bool:
+        if plan.fish not in self.local_ids or plan.seq <= self._forwarded.get(plan.fish, -1):
+            return False
+        self._forwarded[plan.fish] = plan.seq
+        return True
 
     def close(self) -> None:
         if self.bus is not None:

@@ -244,3 +244,87 @@ def test_the_compact_form_decodes_to_exactly_the_cells_and_times_of_the_json_for
     from_json, from_compact = by_json(plan), by_compact(plan, key, spec)
     assert_same(from_compact, from_json)
     assert_same(from_json, plan)
+
+
+# ---- on the bus: two sessions over loopback ------------------------------------
+
+
+@pytest.fixture
+def two_sessions():
+    """A listening peer and one connected to it, on an ephemeral loopback port."""
+    import zenoh
+    from procs import free_port
+
+    at = f"tcp/127.0.0.1:{free_port()}"
+    a = zenoh.open(bus.zenoh_config("peer", listen=[at]))
+    conf = bus.zenoh_config("peer", connect=[at])
+    conf.insert_json5("listen/endpoints", "[]")
+    b = zenoh.open(conf)
+    yield a, b
+    b.close()
+    a.close()
+
+
+def next_message(b: bus.Bus, topic: str, timeout_s: float = 5.0) -> bus.Message:
+    import queue
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            msg = b.inbox.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        if msg.topic == topic:
+            return msg
+    raise AssertionError(f"no {topic} within {timeout_s} s")
+
+
+def wait_until(check, timeout_s: float = 5.0):
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not check():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def test_a_compact_writer_is_heard_in_both_forms_and_a_json_reader_in_its_own(two_sessions):
+    sa, sb = two_sessions
+    writer = compact.ThinBus(sa, "demo", SPEC, KEY, write=True)
+    both = compact.ThinBus(sb, "demo", SPEC, KEY)
+    json_only = bus.Bus(sb, "demo", KEY)
+    writer.announce(3)
+    wait_until(lambda: any(m.topic == "alive" for m in list(both.inbox.queue)))
+    plan = moving_plan([(0, 0), (0, 4), (4, 4)], T0, origin=(0.5, 0.75), planned_round={"1": 5})
+    writer.publish_plan(plan)
+    heard = [next_message(both, "plan").data, next_message(both, "plan").data]
+    assert sorted("tag" in d for d in heard) == [False, True]  # the JSON form is signed, the compact one tagged
+    for d in heard:
+        assert_same(bus.Plan.from_payload(d), plan)
+    assert_same(bus.Plan.from_payload(next_message(json_only, "plan").data), plan)
+    assert json_only.inbox.empty()  # the compact form is not a JSON reader's business
+    # a late joiner asks for it: both forms answer
+    assert sorted(len(d["cells"]) for d in both.query_plans(timeout_s=3.0)) == [9, 9]
+    both.ask_plan(3)
+    assert_same(bus.Plan.from_payload(next_message(both, "plan").data), plan)
+    for b in (writer, both, json_only):
+        b.close()
+
+
+def test_a_bad_compact_payload_is_counted_and_the_bus_goes_on(two_sessions):
+    sa, sb = two_sessions
+    reader = compact.ThinBus(sb, "demo", SPEC)
+    pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 4, "stamp": T0, "lat": 33.8, "lon": -118.39,
+            "depth": 2.0, "heading": 90.0, "row": 1, "col": 2, "state": "running", "link": "ok", "armed": True,
+            "mode": 3}
+    writer = compact.ThinBus(sa, "demo", SPEC, write=True)
+    wait_until(lambda: sa.info.peers_zid() and sb.info.peers_zid())
+    sa.put(bus.key("demo", 4, "cplan"), b"\x11\x00")
+    sa.put(bus.key("demo", 4, "cpose"), b"\x21" + b"\xff" * 12)
+    writer.publish("pose", pose)
+    assert next_message(reader, "pose").data == pose  # the JSON form
+    assert next_message(reader, "pose").data == pose  # and the compact one, after the two bad ones
+    assert reader.rejected == {"plan": 1, "pose": 1}
+    writer.close()
+    reader.close()

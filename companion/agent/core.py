@@ -40,7 +40,6 @@ from companion.track import distance_to_track, nearest_index
 from companion.world import WorldView
 
 POSE_PERIOD_S = 0.5
-PLAN_REPEAT_S = 2.0
 STATUS_PERIOD_S = 5.0
 REACHED_RADIUS_CELLS = 0.5
 # The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
@@ -182,11 +181,6 @@ class FishCore:
     def _on_periodic(self, e: ev.PeriodicTick) -> list:
         view, now = e.view, e.view.mono_s
         actions = []
-        if self.mem.plan is not None and now - self.mem.last["plan"] >= PLAN_REPEAT_S:
-            # the same plan again (same seq): peers that joined, or whose link came up, since it was
-            # first published have it without a query; readers drop the duplicate
-            self.mem.last["plan"] = now
-            actions.append(ev.PublishPlan(self.mem.plan, repeat=True))
         if now - self.mem.last["status"] >= STATUS_PERIOD_S:
             actions.append(self.mem.status(view))
         to_bus = now - self.mem.last["pose"] >= POSE_PERIOD_S

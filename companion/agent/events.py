@@ -115,7 +115,7 @@ class ClockTick:
 
 @dataclass(frozen=True)
 class PeriodicTick:
-    """End of a tick: plan repeat, status and pose."""
+    """End of a tick: status and pose."""
 
     view: VehicleView
 
@@ -231,10 +231,9 @@ class DownloadFence:
 
 @dataclass(frozen=True)
 class PublishPlan:
-    """Publish a plan: into the local fleet state (unless a repeat) and onto the bus."""
+    """Publish a plan: into the local fleet state and onto the bus (once: late joiners ask for it)."""
 
     plan: Plan
-    repeat: bool = False
 
 
 @dataclass(frozen=True)

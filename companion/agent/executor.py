@@ -186,10 +186,9 @@ class FishAgent:
     # ---- the fleet ---------------------------------------------------------
 
     def _publish_plan(self, a: ev.PublishPlan) -> None:
-        if not a.repeat:
-            self.fleet.update_plan(a.plan)
+        self.fleet.update_plan(a.plan)
         if self.bus is not None:
-            self.bus.publish("plan", a.plan.payload())
+            self.bus.publish_plan(a.plan)
 
     def _publish_pose(self, a: ev.PublishPose) -> None:
         """Every tick into the local fleet state (siblings filter our echoes), ~2 Hz onto the bus."""
