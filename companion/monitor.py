@@ -35,6 +35,7 @@ from rich.table import Table
 from rich.text import Text
 
 from companion import bus as busmod
+from companion import compact
 from companion.config import ConfigError, load_fleet
 from companion.fleetview import COLUMNS, FleetView
 from companion.missionfile import export_plans
@@ -145,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         with zenoh.open(conf) as session:
-            b = busmod.Bus(session, fleet, cfg.zenoh.fleet_key if cfg else None)
+            # with the fleet's grid it also reads the compact forms (a monitor on the far side of a thin link)
+            b = compact.ThinBus(session, fleet, cfg.grid, cfg.zenoh.fleet_key) if cfg else busmod.Bus(session, fleet)
             return _watch(b, cfg, args, stop, sink)
     finally:
         if sink is not None:

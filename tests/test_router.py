@@ -4,6 +4,7 @@ companion in client mode started before its router waits for it."""
 import json
 import queue
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -17,7 +18,10 @@ pytestmark = pytest.mark.slow
 
 
 def router(listen: str, *connect: str) -> Proc:
-    args = ["--listen", listen] + [a for c in connect for a in ("--connect", c)]
+    """``connect``: endpoints to link to, and any further ``shoal router`` options after them."""
+    options = [i for i, c in enumerate(connect) if c.startswith("--")]
+    cut = options[0] if options else len(connect)
+    args = ["--listen", listen] + [a for c in connect[:cut] for a in ("--connect", c)] + list(connect[cut:])
     proc = Proc(python_module("companion.cli", "router", *args), name=f"router {listen}")
     proc.wait_for("shoal-router ready", timeout_s=30.0)
     return proc
@@ -79,3 +83,42 @@ def test_a_client_companion_started_before_its_router_waits_for_it_and_its_fish_
         comp.wait_for("fish 1: reached", 60.0)
     truth = json.loads(summary.read_text())
     assert truth["collisions"] == 0 and truth["fish"]["1"]["final_cell"] == [8, 8]
+
+
+def test_a_gateway_keeps_the_json_topics_off_a_thin_link_and_passes_the_compact_ones(tmp_path):
+    """The vehicle's router (config/zenoh/thin-gateway.json5, its subject the far router's zid instead of
+    a modem interface, all of this being on loopback) passes a compact fleet's plan to the far side in
+    the compact form only; a JSON subscriber on the vehicle's side has the JSON form."""
+    from companion import compact
+    from companion.grid import GridSpec
+
+    far_zid = "5a11"
+    gateway = (Path(__file__).parent.parent / "config/zenoh/thin-gateway.json5").read_text()
+    vehicle_conf = tmp_path / "vehicle.json5"
+    vehicle_conf.write_text(gateway.replace('interfaces: ["ppp0"]', f'zids: ["{far_zid}"]'))
+    far_conf = tmp_path / "far.json5"
+    far_conf.write_text(json.dumps({"id": far_zid}))
+    v, f = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    spec = GridSpec(4, 4, 1.0, 33.8, -118.4)
+    stamp, stops = compact.quantize(1000.0, [((0.5, 0.5), 1000.0, 1000.0), ((0.5, 2.5), 1002.5, 1002.5)])
+    cells, times = compact.swept(stops, 0)
+    plan = Plan("t", 3, 41, stamp, "planned", (0, 0), (0, 2), cells, times,
+                (busmod.waypoint(spec, (0, 0)), busmod.waypoint(spec, (0, 2))), 2.0, {}, 0, None, stops=stops)
+    with router(v, "--config", str(vehicle_conf)), router(f, v, "--config", str(far_conf)), \
+            client(v) as vs, client(v) as local_s, client(f) as far_s:
+        sender = compact.ThinBus(vs, "t", spec, write=True)
+        local, far = busmod.Bus(local_s, "t"), compact.ThinBus(far_s, "t", spec)
+        heard = {"local": set(), "far": set()}
+        raw = far_s.declare_subscriber("shoal/t/fish/*/*", lambda s: heard["far"].add(str(s.key_expr).split("/")[-1]))
+        deadline = time.monotonic() + 20.0
+        while not ({"plan"} <= heard["local"] and {"cplan"} <= heard["far"]) and time.monotonic() < deadline:
+            sender.publish_plan(plan)  # routes take a moment to propagate
+            time.sleep(0.3)
+            while not local.inbox.empty():
+                heard["local"].add(local.inbox.get().topic)
+        assert "plan" in heard["local"] and heard["far"] == {"cplan"}
+        msg = next(m for m in iter(lambda: far.inbox.get(timeout=5.0), None) if m.topic == "plan")
+        assert (Plan.from_payload(msg.data).cells, Plan.from_payload(msg.data).times) == (plan.cells, plan.times)
+        raw.undeclare()
+        for b in (sender, local, far):
+            b.close()

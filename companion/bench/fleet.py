@@ -18,6 +18,10 @@ plans heard:
 * replans per fish (the companion's own count in its last plan);
 * the closest approach of any two fish (centres, from the ground-truth log): the
   margin left above a collision, which is under half a cell;
+* bus bytes per second per fish (payload bytes per topic over the wall time,
+  heard by a subscriber on ``shoal/<fleet>/fish/*/*``): the JSON topics, and
+  with ``--plan-encoding compact`` what a thin link carries (``cplan``,
+  ``cpose``, ``obstacles``; the JSON topics are kept off it at the gateway);
 * wall and simulated time.
 
 Writes ``bench-fleet.json``, ``plans.jsonl``, ``sitl.log``, ``companion.log``
@@ -54,9 +58,11 @@ DEFAULT_SCENARIO = "config/scenarios/fleet16.toml"
 DEFAULT_CONFIG = "config/fleet16.toml"
 
 
-def rewrite_config(text: str, cfg, base: int, listen: str | None, connect: list[str] = (), mode: str = "peer") -> str:
+def rewrite_config(text: str, cfg, base: int, listen: str | None, connect: list[str] = (), mode: str = "peer",
+                   plan_encoding: str | None = None) -> str:
     """The fleet config with fish i on ``base + 10 (i - 1)``, Zenoh in ``mode`` on ``listen`` (none: no
-    listener, as a client has) connecting to ``connect``, the chart made absolute."""
+    listener, as a client has) connecting to ``connect``, plans in ``plan_encoding`` (None: as the
+    config says), the chart made absolute."""
     ids = iter([f.id for f in cfg.fish])
     text = re.sub(r'(?m)^connection\s*=\s*".*"', lambda m: f'connection = "tcp:127.0.0.1:{base + 10 * (next(ids) - 1)}"',
                   text)
@@ -67,7 +73,41 @@ def rewrite_config(text: str, cfg, base: int, listen: str | None, connect: list[
         raise ConfigError(f"the fleet config needs exactly one [zenoh] connect = [...] line to rewrite, not {n}")
     if cfg.chart is not None:
         text = re.sub(r'(?m)^chart\s*=.*$', f'chart = "{cfg.chart.resolve()}"', text)
+    if plan_encoding is not None:
+        text = re.sub(r"(?m)^plan_encoding\s*=.*\n", "", text)
+        text = re.sub(r"(?m)^\[zenoh\]\s*$", f'[zenoh]\nplan_encoding = "{plan_encoding}"', text)
     return text
+
+
+class Traffic:
+    """Payload bytes and messages per topic, counted in a Zenoh callback (a dict update, no blocking)."""
+
+    THIN = ("cplan", "cpose", "obstacles")  # what crosses a thin link in a compact fleet
+    JSON = ("plan", "pose", "obstacles", "status")
+
+    def __init__(self):
+        self.bytes: dict[str, int] = {}
+        self.messages: dict[str, int] = {}
+        self.largest: dict[str, int] = {}
+
+    def count(self, sample) -> None:
+        parsed = busmod.parse_key(str(sample.key_expr))
+        if parsed is None:
+            return
+        topic, n = parsed[2], len(sample.payload.to_bytes())
+        self.bytes[topic] = self.bytes.get(topic, 0) + n
+        self.messages[topic] = self.messages.get(topic, 0) + 1
+        self.largest[topic] = max(self.largest.get(topic, 0), n)
+
+    def report(self, wall_s: float, fish: int) -> dict:
+        """Bytes per second per fish, per topic and for the JSON topics and the thin link's."""
+        rate = {t: round(b / wall_s / fish, 1) for t, b in sorted(self.bytes.items())}
+        return {"B_per_s_per_fish": rate, "messages": dict(sorted(self.messages.items())),
+                "mean_bytes": {t: round(self.bytes[t] / self.messages[t]) for t in sorted(self.bytes)},
+                "largest_bytes": dict(sorted(self.largest.items())),
+                "json_B_per_s_per_fish": round(sum(rate.get(t, 0.0) for t in self.JSON), 1),
+                "thin_B_per_s_per_fish": round(sum(rate.get(t, 0.0) for t in self.THIN), 1)
+                if "cplan" in rate else None}
 
 
 def split(ids: list[int], k: int) -> list[list[int]]:
@@ -156,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="companion processes, the fish dealt among them (default 1)")
     ap.add_argument("--router", action="store_true",
                     help="companions in Zenoh client mode through one `shoal router`, as on separate vehicles")
+    ap.add_argument("--plan-encoding", choices=("json", "compact"), default=None,
+                    help="[zenoh] plan_encoding for the run (default: the config's)")
     args = ap.parse_args(argv)
     if args.processes < 1:
         ap.error(f"--processes must be at least 1, not {args.processes}")
@@ -176,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         listen, connect = (None, [router]) if router else (endpoints[k], endpoints[:k])
         try:
             text = rewrite_config(Path(args.config).read_text(), cfg, base, listen, connect,
-                                  mode="client" if router else "peer")
+                                  mode="client" if router else "peer", plan_encoding=args.plan_encoding)
         except ConfigError as exc:
             print(f"bench_fleet: {args.config}: {exc}", file=sys.stderr)
             return 2
@@ -212,7 +254,9 @@ def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], proc
     conf = busmod.zenoh_config("client" if args.router else "peer", (), endpoints)
     conf.insert_json5("listen/endpoints", "[]")
     t0 = time.monotonic()
+    traffic = Traffic()
     with zenoh.open(conf) as session:
+        counter = session.declare_subscriber(f"shoal/{cfg.fleet}/fish/*/*", traffic.count)
         b = busmod.Bus(session, cfg.fleet, cfg.zenoh.fleet_key)
         # plans published before the subscription reached the companion: at least the latest of each fish
         heard = set()
@@ -235,15 +279,17 @@ def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], proc
             if all(latest.get(f, {}).get("status") == "reached" for f in goals):
                 break
         b.close()
+        counter.undeclare()
     wall_s = time.monotonic() - t0
     procs.stop()  # the emulator writes its summary as it stops
     with open(out / "plans.jsonl", "w", encoding="utf-8") as f:
         f.writelines(json.dumps(p) + "\n" for p in plans)
-    return _report(out, goals, plans, latest, wall_s, args.speedup, len(companions), args.router)
+    return _report(out, goals, plans, latest, wall_s, args.speedup, len(companions), args.router,
+                   traffic.report(wall_s, len(goals)))
 
 
 def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, processes: int,
-            router: bool = False) -> int:
+            router: bool = False, bus: dict | None = None) -> int:
     summary_path = out / "sitl-summary.json"
     if not summary_path.exists():
         print(f"bench_fleet: the emulator wrote no summary ({summary_path})", file=sys.stderr)
@@ -272,7 +318,7 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
         "plans_heard": len(plans), "plans_computed": len(done),
         "planning_s_total": round(sum(v["planning_s"] for v in per_fish.values()), 3),
         "replans_total": sum(v["replans"] or 0 for v in per_fish.values()), "closest_approach": closest,
-        "per_fish": per_fish,
+        "bus": bus, "per_fish": per_fish,
     }
     (out / "bench-fleet.json").write_text(json.dumps(report, indent=1) + "\n")
     print(f"bench_fleet: {report['fish']} fish, speedup {speedup:g}, {processes} companion process"
@@ -282,6 +328,11 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
           f"all arrived: {'yes' if report['all_arrived'] else 'NO'}")
     print(f"  plans heard {report['plans_heard']}, computed {report['plans_computed']}, "
           f"total planning time {report['planning_s_total']:.3f} s, replans {report['replans_total']}")
+    if bus is not None:
+        thin = bus["thin_B_per_s_per_fish"]
+        print(f"  bus: {bus['json_B_per_s_per_fish']:.1f} B/s per fish on the JSON topics"
+              + (f", {thin:.1f} B/s per fish on a thin link (cplan, cpose, obstacles)" if thin is not None else "")
+              + "; per topic " + ", ".join(f"{t} {r:.1f}" for t, r in bus["B_per_s_per_fish"].items()))
     if closest is not None:
         print(f"  closest approach {closest['distance_m']:.2f} m (fish {closest['fish'][0]} and "
               f"{closest['fish'][1]}, t={closest['t']:.1f} s)")
