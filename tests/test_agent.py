@@ -198,6 +198,24 @@ def test_a_conflict_with_a_higher_priority_plan_is_replanned_before_it_happens(t
     assert kinds(done)[:1] == ["PlanRoute"] and done[0].respected == (crossing,)
 
 
+def test_the_fleet_check_finds_a_conflict_no_message_announced(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.t = 0.5
+    assert kinds(f.run(f.handle(ev.PeriodicTick))) == ["PublishPose"]  # the fleet checked: all clear
+    assert f.core.mem.replan.reason == "start"  # the last replan asked for: the first plan
+    # fish 1's crossing plan gets into the fleet state unheard by fish 2 (as when only the time makes a
+    # plan bind): the check every 2 s finds it
+    crossing = Plan("t", 1, 7, T0, "planned", (0, 4), (9, 4), tuple((r, 4) for r in range(10)),
+                    tuple(T0 + 1.25 * r for r in range(10)))
+    f.fleet.update_plan(crossing)
+    f.t = 2.4
+    f.run(f.handle(ev.PeriodicTick))
+    assert f.core.mem.replan.reason == "start"  # 1.9 s since the last check
+    f.t = 2.6
+    f.run(f.handle(ev.PeriodicTick))
+    assert f.core.mem.replan.reason == f"vertex conflict with fish 1 at [2, 4] t={T0 + 5.0:.1f}"
+
+
 def test_a_fish_that_stopped_right_ahead_stops_this_one_at_once(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
     f.t, f.rc = 0.1, (2.5, 0.6)

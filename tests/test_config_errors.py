@@ -43,6 +43,7 @@ FLEET_CASES = [
     ("bad endpoint", 'listen = ["tcp/127.0.0.1:0"]', 'listen = ["127.0.0.1"]', "zenoh.listen[0]"),
     ("endpoint zenoh cannot open", 'listen = ["tcp/127.0.0.1:0"]', 'listen = ["tcp/no-such-host.invalid:7447"]', "zenoh"),
     ("bad zenoh mode", "[zenoh]", '[zenoh]\nmode = "bridge"', "zenoh.mode"),
+    ("bad plan encoding", "[zenoh]", '[zenoh]\nplan_encoding = "cbor"', "zenoh.plan_encoding"),
     ("bad planner value", "[zenoh]", "[planner]\nants = 0\n[zenoh]", "planner.ants"),
     ("bad heuristic", "[zenoh]", '[planner]\nheuristic = "magic"\n[zenoh]', "planner.heuristic"),
     ("negative margin", "[zenoh]", "[companion]\nsafety_margin_s = -1\n[zenoh]", "companion.safety_margin_s"),

@@ -30,7 +30,7 @@ from companion import bus, compact
 from companion.agent import events as ev
 from companion.agent.diagnose import Diagnostics
 from companion.agent.geofence import Geofence
-from companion.agent.hazards import Hazards
+from companion.agent.hazards import FLEET_CHECK_S, Hazards
 from companion.agent.memory import FishMemory, FishState
 from companion.agent.voyage import Voyage
 from companion.config import FishConfig, FleetConfig
@@ -181,6 +181,9 @@ class FishCore:
     def _on_periodic(self, e: ev.PeriodicTick) -> list:
         view, now = e.view, e.view.mono_s
         actions = []
+        if now - self.mem.last["fleet"] >= FLEET_CHECK_S:
+            self.mem.last["fleet"] = now
+            actions += self.hazards.recheck_fleet(view)
         if now - self.mem.last["status"] >= STATUS_PERIOD_S:
             actions.append(self.mem.status(view))
         to_bus = now - self.mem.last["pose"] >= POSE_PERIOD_S

@@ -38,6 +38,7 @@ STOP_OBSERVE_S = 1.5
 # travel, stops at once too: at speedup 2 it swims half a metre while its replan is uploaded.
 STOP_CONFLICT_CELLS = 2.0
 IN_THE_WAY_CELLS = 2  # the fish's cell and the first cells of its track ahead that count as its place
+FLEET_CHECK_S = 2.0  # monotonic s between checks of this fish's plan against the fleet's latest plans
 MOVING_CHECK_S = 1.0  # fleet s between checks of the plan ahead against the moving obstacles' predictions
 
 
@@ -176,6 +177,18 @@ class Hazards:
         if self.mem.state == FishState.HOLDING and self.fleet.may_open_the_way(self.mem.fish.id, other):
             # a fish we planned around moved on or arrived: the way may be open now
             self.mem.replan.request(f"fish {other.fish} {other.status} plan {other.seq}", e.view.mono_s)
+        return []
+
+    def recheck_fleet(self, view: ev.VehicleView) -> list:
+        """The fleet's latest plans against this fish's again (every `FLEET_CHECK_S`): what binds a fish
+        changes with the time too, not only when a plan arrives (another fish's committed cells move on
+        with it, `FleetState.binding`); the first that calls for a stop ends the round."""
+        if self.mem.plan is None or self.mem.state != FishState.RUNNING:
+            return []
+        for other in self.fleet.latest_plans(exclude=self.mem.fish.id):
+            actions = self._check_conflict(view, other)
+            if actions:
+                return actions
         return []
 
     def _check_conflict(self, view: ev.VehicleView, other: bus.Plan) -> list:

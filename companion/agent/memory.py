@@ -69,7 +69,7 @@ class FishMemory:
         self.seq = seq
         self.route: Route | None = None
         self.replans = self.sonar_rejected = self.sonar_skipped = 0
-        self.last = {"pose": 0.0, "status": 0.0, "moving": 0.0}  # when each was last done
+        self.last = {"pose": 0.0, "status": 0.0, "moving": 0.0, "fleet": 0.0}  # when each was last done
         self.stopped = False  # put in POSHOLD by the companion (its heartbeat may not say so yet)
         self.observe_until = 0.0  # fleet time: a stopped fish replans only after watching until then
         self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells

@@ -50,6 +50,7 @@ import time
 from pathlib import Path
 
 from companion import bus as busmod
+from companion import compact
 from companion.bench.core import TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target
 from companion.config import ConfigError, load_fleet
 from companion.launch import COMPANION_READY, Launch, free_base, free_port
@@ -89,6 +90,7 @@ class Traffic:
         self.bytes: dict[str, int] = {}
         self.messages: dict[str, int] = {}
         self.largest: dict[str, int] = {}
+        self.compact_plans: list[tuple[int, bytes]] = []  # (fish, payload): sized by waypoints afterwards
 
     def count(self, sample) -> None:
         parsed = busmod.parse_key(str(sample.key_expr))
@@ -98,11 +100,18 @@ class Traffic:
         self.bytes[topic] = self.bytes.get(topic, 0) + n
         self.messages[topic] = self.messages.get(topic, 0) + 1
         self.largest[topic] = max(self.largest.get(topic, 0), n)
+        if topic == "cplan":
+            self.compact_plans.append((parsed[1], sample.payload.to_bytes()))
 
-    def report(self, wall_s: float, fish: int) -> dict:
-        """Bytes per second per fish, per topic and for the JSON topics and the thin link's."""
+    def report(self, wall_s: float, fish: int, cfg) -> dict:
+        """Bytes per second per fish, per topic and for the JSON topics and the thin link's; the largest
+        compact plan of each number of waypoints."""
         rate = {t: round(b / wall_s / fish, 1) for t, b in sorted(self.bytes.items())}
-        return {"B_per_s_per_fish": rate, "messages": dict(sorted(self.messages.items())),
+        by_waypoints: dict[int, int] = {}
+        for fid, data in self.compact_plans:
+            n = len(compact.decode_plan(data, cfg.fleet, fid, cfg.grid, cfg.zenoh.fleet_key).waypoints)
+            by_waypoints[n] = max(by_waypoints.get(n, 0), len(data))
+        return {"compact_plan_largest_bytes_by_waypoints": dict(sorted(by_waypoints.items())),"B_per_s_per_fish": rate, "messages": dict(sorted(self.messages.items())),
                 "mean_bytes": {t: round(self.bytes[t] / self.messages[t]) for t in sorted(self.bytes)},
                 "largest_bytes": dict(sorted(self.largest.items())),
                 "json_B_per_s_per_fish": round(sum(rate.get(t, 0.0) for t in self.JSON), 1),
@@ -285,7 +294,7 @@ def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], proc
     with open(out / "plans.jsonl", "w", encoding="utf-8") as f:
         f.writelines(json.dumps(p) + "\n" for p in plans)
     return _report(out, goals, plans, latest, wall_s, args.speedup, len(companions), args.router,
-                   traffic.report(wall_s, len(goals)))
+                   traffic.report(wall_s, len(goals), cfg))
 
 
 def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, processes: int,
@@ -333,6 +342,9 @@ def _report(out: Path, goals, plans, latest, wall_s: float, speedup: float, proc
         print(f"  bus: {bus['json_B_per_s_per_fish']:.1f} B/s per fish on the JSON topics"
               + (f", {thin:.1f} B/s per fish on a thin link (cplan, cpose, obstacles)" if thin is not None else "")
               + "; per topic " + ", ".join(f"{t} {r:.1f}" for t, r in bus["B_per_s_per_fish"].items()))
+        sizes = bus["compact_plan_largest_bytes_by_waypoints"]
+        if sizes:
+            print("  largest compact plan by waypoints: " + ", ".join(f"{n}: {b} B" for n, b in sizes.items()))
     if closest is not None:
         print(f"  closest approach {closest['distance_m']:.2f} m (fish {closest['fish'][0]} and "
               f"{closest['fish'][1]}, t={closest['t']:.1f} s)")
