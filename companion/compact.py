@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import logging
 
 from companion.bus import MOVING, SCHEMA_POSE, Bus, Message, PayloadError, Plan, parse_key, validate_pose, waypoint
 from companion.grid import Cell, GridSpec, centre, path_length
@@ -60,6 +61,8 @@ TOPICS = {"cplan": "plan", "cpose": "pose"}  # compact topic -> the JSON topic o
 ENCODING = "application/octet-stream"
 _STOPS, _VIA_FIRST, _ROUND, _TAG = 4, 8, 16, 32
 _MAX_VARINT_BYTES = 10
+
+log = logging.getLogger(__name__)
 
 
 class CompactError(PayloadError):
@@ -469,7 +472,12 @@ class ThinBus(Bus):
     def publish_plan(self, plan: Plan) -> None:
         super().publish_plan(plan)
         if self.write:
-            self._put(plan.fish, "cplan", encode_plan(plan, self.fleet_key), ENCODING)
+            try:
+                data = encode_plan(plan, self.fleet_key)
+            except ValueError as exc:  # not quantized (not one of the companion's own): the JSON form went out
+                log.error("%s", exc)
+                return
+            self._put(plan.fish, "cplan", data, ENCODING)
 
     def _parse(self, k: str, payload: bytes) -> Message | None:
         parsed = parse_key(k)

@@ -328,3 +328,17 @@ def test_a_bad_compact_payload_is_counted_and_the_bus_goes_on(two_sessions):
     assert reader.rejected == {"plan": 1, "pose": 1}
     writer.close()
     reader.close()
+
+
+def test_a_plan_that_is_not_quantized_goes_out_as_json_only(two_sessions, caplog):
+    sa, sb = two_sessions
+    writer, reader = compact.ThinBus(sa, "demo", SPEC, write=True), compact.ThinBus(sb, "demo", SPEC)
+    wait_until(lambda: sa.info.peers_zid() and sb.info.peers_zid())
+    plan = moving_plan([(0, 0), (0, 4)], T0)
+    off = bus.Plan(**{**vars(plan), "stamp": T0 + 1e-4})
+    writer.publish_plan(off)
+    assert "stamp off the millisecond" in caplog.text
+    writer.publish_plan(plan)  # the next one goes out in both forms
+    assert [next_message(reader, "plan").data["stamp"] for _ in range(3)] == [T0 + 1e-4, T0, T0]
+    writer.close()
+    reader.close()
