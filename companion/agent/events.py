@@ -115,7 +115,7 @@ class ClockTick:
 
 @dataclass(frozen=True)
 class PeriodicTick:
-    """End of a tick: status and pose."""
+    """End of a tick: the fleet check, status and pose."""
 
     view: VehicleView
 

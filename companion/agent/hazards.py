@@ -180,13 +180,12 @@ class Hazards:
         return []
 
     def recheck_fleet(self, view: ev.VehicleView) -> list:
-        """The fleet's latest plans against this fish's again (every `FLEET_CHECK_S`): what binds a fish
-        changes with the time too, not only when a plan arrives (another fish's committed cells move on
-        with it, `FleetState.binding`); the first that calls for a stop ends the round."""
-        if self.mem.plan is None or self.mem.state != FishState.RUNNING:
-            return []
+        """The fleet's latest plans against this fish's again (every `FLEET_CHECK_S`), as if each had just
+        been heard: what binds a fish changes with the time too (another fish's committed cells move on
+        with it, `FleetState.binding`), and a holding fish's way opens as the fish it planned round move
+        on. The first plan that calls for a stop ends the round."""
         for other in self.fleet.latest_plans(exclude=self.mem.fish.id):
-            actions = self._check_conflict(view, other)
+            actions = self.on_plan_heard(ev.PlanHeard(view, other))
             if actions:
                 return actions
         return []
