@@ -393,7 +393,8 @@ class Bus:
             sign(d, self.fleet_key)
         self._put(d["fish"], topic, encode(d), JSON)
 
-    def publish_plan(self, plan: Plan) -> None:
+    def publish_plan(self, plan: Plan, repeat: int = 0) -> None:
+        """A plan (``repeat``: 0, or how often it was published before)."""
         self.publish("plan", plan.payload())
 
     def _put(self, fish: int, topic: str, payload: bytes, encoding: str) -> None:

@@ -59,6 +59,9 @@ ORIGIN_STEPS = 1024  # the origin to 1/1024 cell: 1 mm on a 1 m grid, and exact 
 TAG_BYTES = 16
 TOPICS = {"cplan": "plan", "cpose": "pose"}  # compact topic -> the JSON topic of the same payload
 ENCODING = "application/octet-stream"
+# A new plan goes out compact once more, 2 s later, for subscribers the first put could not reach yet (a
+# session that just opened or linked); no more on a thin link: companions ask a fish that joins for its plan.
+COMPACT_REPEATS = 1
 _STOPS, _VIA_FIRST, _ROUND, _TAG = 4, 8, 16, 32
 _MAX_VARINT_BYTES = 10
 
@@ -469,9 +472,9 @@ class ThinBus(Bus):
         if topic == "pose" and self.write:
             self._put(d["fish"], "cpose", encode_pose(d), ENCODING)
 
-    def publish_plan(self, plan: Plan) -> None:
-        super().publish_plan(plan)
-        if self.write:
+    def publish_plan(self, plan: Plan, repeat: int = 0) -> None:
+        super().publish_plan(plan, repeat)
+        if self.write and repeat <= COMPACT_REPEATS:
             try:
                 data = encode_plan(plan, self.fleet_key)
             except ValueError as exc:  # not quantized (not one of the companion's own): the JSON form went out

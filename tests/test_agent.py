@@ -96,7 +96,7 @@ class Fish:
             return ev.Stopped(self.view(), action, None)
         if isinstance(action, ev.DownloadFence):
             return ev.FenceDownloaded(self.view(), tuple(self.fence), None)
-        if isinstance(action, ev.PublishPlan):
+        if isinstance(action, ev.PublishPlan) and not action.repeat:
             self.fleet.update_plan(action.plan)
         return None
 

@@ -342,3 +342,20 @@ def test_a_plan_that_is_not_quantized_goes_out_as_json_only(two_sessions, caplog
     assert [next_message(reader, "plan").data["stamp"] for _ in range(3)] == [T0 + 1e-4, T0, T0]
     writer.close()
     reader.close()
+
+
+def test_a_plan_repeats_compact_once_and_as_json_every_time(two_sessions):
+    sa, sb = two_sessions
+    writer, reader = compact.ThinBus(sa, "demo", SPEC, write=True), bus.Bus(sb, "demo")
+    counts = {}
+    raw = sb.declare_subscriber("shoal/demo/fish/3/*", lambda s: counts.update(
+        {str(s.key_expr)[-5:]: counts.get(str(s.key_expr)[-5:], 0) + 1}))
+    wait_until(lambda: sa.put("shoal/demo/fish/3/probe", b"") or "probe" in counts)  # the route is up
+    counts.clear()
+    plan = moving_plan([(0, 0), (0, 4)], T0)
+    for repeat in range(4):
+        writer.publish_plan(plan, repeat)
+    wait_until(lambda: (counts.get("/plan"), counts.get("cplan")) == (4, 2))  # late probes aside
+    raw.undeclare()
+    writer.close()
+    reader.close()

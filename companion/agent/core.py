@@ -40,6 +40,7 @@ from companion.track import distance_to_track, nearest_index
 from companion.world import WorldView
 
 POSE_PERIOD_S = 0.5
+PLAN_REPEAT_S = 2.0
 STATUS_PERIOD_S = 5.0
 REACHED_RADIUS_CELLS = 0.5
 # The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
@@ -181,6 +182,13 @@ class FishCore:
     def _on_periodic(self, e: ev.PeriodicTick) -> list:
         view, now = e.view, e.view.mono_s
         actions = []
+        if self.mem.plan is not None and now - self.mem.last["plan"] >= PLAN_REPEAT_S:
+            # the same plan again (same seq): JSON subscribers that joined, or whose link came up, since
+            # it was first published have it without a query (a peer reconnects seconds after a restart);
+            # readers drop the duplicate. The compact form repeats only once (`companion.compact`)
+            self.mem.last["plan"] = now
+            self.mem.plan_repeats += 1
+            actions.append(ev.PublishPlan(self.mem.plan, repeat=self.mem.plan_repeats))
         if now - self.mem.last["fleet"] >= FLEET_CHECK_S:
             self.mem.last["fleet"] = now
             actions += self.hazards.recheck_fleet(view)

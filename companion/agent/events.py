@@ -115,7 +115,7 @@ class ClockTick:
 
 @dataclass(frozen=True)
 class PeriodicTick:
-    """End of a tick: the fleet check, status and pose."""
+    """End of a tick: plan repeat, the fleet check, status and pose."""
 
     view: VehicleView
 
@@ -231,9 +231,10 @@ class DownloadFence:
 
 @dataclass(frozen=True)
 class PublishPlan:
-    """Publish a plan: into the local fleet state and onto the bus (once: late joiners ask for it)."""
+    """Publish a plan: into the local fleet state (unless a repeat) and onto the bus."""
 
     plan: Plan
+    repeat: int = 0  # 0: a new plan; n: its n-th repeat
 
 
 @dataclass(frozen=True)

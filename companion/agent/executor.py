@@ -186,9 +186,10 @@ class FishAgent:
     # ---- the fleet ---------------------------------------------------------
 
     def _publish_plan(self, a: ev.PublishPlan) -> None:
-        self.fleet.update_plan(a.plan)
+        if not a.repeat:
+            self.fleet.update_plan(a.plan)
         if self.bus is not None:
-            self.bus.publish_plan(a.plan)
+            self.bus.publish_plan(a.plan, a.repeat)
 
     def _publish_pose(self, a: ev.PublishPose) -> None:
         """Every tick into the local fleet state (siblings filter our echoes), ~2 Hz onto the bus."""

@@ -69,11 +69,12 @@ class FishMemory:
         self.seq = seq
         self.route: Route | None = None
         self.replans = self.sonar_rejected = self.sonar_skipped = 0
-        self.last = {"pose": 0.0, "status": 0.0, "moving": 0.0, "fleet": 0.0}  # when each was last done
+        self.last = {"pose": 0.0, "plan": 0.0, "status": 0.0, "moving": 0.0, "fleet": 0.0}  # when each was last done
         self.stopped = False  # put in POSHOLD by the companion (its heartbeat may not say so yet)
         self.observe_until = 0.0  # fleet time: a stopped fish replans only after watching until then
         self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells
         self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
+        self.plan_repeats = 0  # how often the latest plan was published again (`PLAN_REPEAT_S`)
 
     @property
     def plan(self) -> bus.Plan | None:
@@ -108,6 +109,7 @@ class FishMemory:
         return ev.PublishStatus(self.state.value, self.detail, self.replans, self.sonar_rejected, self.sonar_skipped)
 
     def publish(self, view: ev.VehicleView, plan: bus.Plan) -> ev.PublishPlan:
+        self.last["plan"], self.plan_repeats = view.mono_s, 0
         return ev.PublishPlan(plan)
 
     def next_seq(self) -> int:
