@@ -289,12 +289,22 @@ def wait_until(check, timeout_s: float = 5.0):
         time.sleep(0.05)
 
 
+def wait_for_route(sa, sb) -> None:
+    """Until a put on ``sa`` reaches a subscriber declared on ``sb`` now (so also those declared before:
+    a put reaches only the subscribers whose declarations its session has)."""
+    heard = []
+    probe = sb.declare_subscriber("shoal/probe", lambda s: heard.append(1))
+    wait_until(lambda: sa.put("shoal/probe", b"") or heard)
+    probe.undeclare()
+
+
 def test_a_compact_writer_is_heard_in_both_forms_and_a_json_reader_in_its_own(two_sessions):
     sa, sb = two_sessions
     writer = compact.ThinBus(sa, "demo", SPEC, KEY, write=True)
     both = compact.ThinBus(sb, "demo", SPEC, KEY)
     json_only = bus.Bus(sb, "demo", KEY)
     writer.announce(3)
+    wait_for_route(sa, sb)  # and the way back: the token and the queryable, declared together
     wait_until(lambda: any(m.topic == "alive" for m in list(both.inbox.queue)))
     plan = moving_plan([(0, 0), (0, 4), (4, 4)], T0, origin=(0.5, 0.75), planned_round={"1": 5})
     writer.publish_plan(plan)
@@ -319,7 +329,7 @@ def test_a_bad_compact_payload_is_counted_and_the_bus_goes_on(two_sessions):
             "depth": 2.0, "heading": 90.0, "row": 1, "col": 2, "state": "running", "link": "ok", "armed": True,
             "mode": 3}
     writer = compact.ThinBus(sa, "demo", SPEC, write=True)
-    wait_until(lambda: sa.info.peers_zid() and sb.info.peers_zid())
+    wait_for_route(sa, sb)
     sa.put(bus.key("demo", 4, "cplan"), b"\x11\x00")
     sa.put(bus.key("demo", 4, "cpose"), b"\x21" + b"\xff" * 12)
     writer.publish("pose", pose)
@@ -333,7 +343,7 @@ def test_a_bad_compact_payload_is_counted_and_the_bus_goes_on(two_sessions):
 def test_a_plan_that_is_not_quantized_goes_out_as_json_only(two_sessions, caplog):
     sa, sb = two_sessions
     writer, reader = compact.ThinBus(sa, "demo", SPEC, write=True), compact.ThinBus(sb, "demo", SPEC)
-    wait_until(lambda: sa.info.peers_zid() and sb.info.peers_zid())
+    wait_for_route(sa, sb)
     plan = moving_plan([(0, 0), (0, 4)], T0)
     off = bus.Plan(**{**vars(plan), "stamp": T0 + 1e-4})
     writer.publish_plan(off)
@@ -350,12 +360,11 @@ def test_a_plan_repeats_compact_once_and_as_json_every_time(two_sessions):
     counts = {}
     raw = sb.declare_subscriber("shoal/demo/fish/3/*", lambda s: counts.update(
         {str(s.key_expr)[-5:]: counts.get(str(s.key_expr)[-5:], 0) + 1}))
-    wait_until(lambda: sa.put("shoal/demo/fish/3/probe", b"") or "probe" in counts)  # the route is up
-    counts.clear()
+    wait_for_route(sa, sb)
     plan = moving_plan([(0, 0), (0, 4)], T0)
     for repeat in range(4):
         writer.publish_plan(plan, repeat)
-    wait_until(lambda: (counts.get("/plan"), counts.get("cplan")) == (4, 2))  # late probes aside
+    wait_until(lambda: counts == {"/plan": 4, "cplan": 2})
     raw.undeclare()
     writer.close()
     reader.close()
