@@ -37,6 +37,7 @@ import zenoh
 from procs import ROOT, free_port, free_port_base, launch
 
 from companion.bus import zenoh_config
+from companion.compact import TOPICS as COMPACT_TOPICS
 from companion.grid import format_movingai
 from companion.launch import Child, fleet_toml, scenario_toml
 
@@ -178,6 +179,7 @@ class Recorder:
         self._sub = self.session.declare_subscriber(
             f"shoal/{fleet}/**", lambda s: self._q.put((str(s.key_expr), s.payload.to_bytes())))
         self.samples: list[tuple[str, dict]] = []
+        self.compact: list[tuple[str, bytes]] = []
 
     def plans(self) -> list[dict]:
         return [d for k, d in self.samples if k.endswith("/plan")]
@@ -196,7 +198,9 @@ class Recorder:
                 k, payload = self._q.get(timeout=0.2)
             except queue.Empty:
                 k = None
-            if k is not None:
+            if k is not None and k.rsplit("/", 1)[-1] in COMPACT_TOPICS:
+                self.compact.append((k, payload))  # binary: the tests decode them
+            elif k is not None:
                 self.samples.append((k, json.loads(payload)))
             if done(self):
                 return

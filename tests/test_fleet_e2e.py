@@ -24,6 +24,8 @@ from e2e import FleetRun, independent_conflicts
 from procs import ROOT
 
 from companion.bus import zenoh_config
+from companion.compact import decode_plan
+from companion.config import load_fleet
 from companion.grid import load_map
 
 pytestmark = pytest.mark.slow
@@ -99,6 +101,24 @@ def test_two_fish_swap_through_a_corridor_share_obstacles_and_serve_late_joiners
         assert any(list(UNCHARTED) in json.loads(ln.split("added ", 1)[1]) for ln in heard), run.output()[-4000:]
         run.assert_arrived_without_collisions()
         assert {(3, c) for c in range(6, 10)} <= run.shared_cells()  # both swam the corridor
+
+
+def test_two_companions_with_compact_plans_swap_through_the_corridor(tmp_path):
+    run = FleetRun(tmp_path, 7, 16, corridor_chart(), CORRIDOR_FISH, groups=[[1], [2]])
+    for path in run.configs:
+        path.write_text(path.read_text().replace("[zenoh]\n", '[zenoh]\nplan_encoding = "compact"\n'))
+    with run:
+        run.wait_all_reached()
+        run.assert_arrived_without_collisions()
+        spec = load_fleet(run.configs[0]).grid
+        compact_plans = [decode_plan(data, run.fleet, int(k.split("/")[3]), spec)
+                         for k, data in run.recorder.compact if k.endswith("/cplan")]
+        json_plans = {(p["fish"], p["seq"]): p for p in run.recorder.plans()}
+        assert {p.fish for p in compact_plans} == {1, 2}
+        for plan in compact_plans:  # each compact plan is the JSON plan of the same seq, cell by cell
+            same = json_plans[(plan.fish, plan.seq)]
+            assert (list(map(list, plan.cells)), list(plan.times)) == (same["cells"], same["times"])
+        assert "rejected" not in run.output()
 
 
 def test_four_fish_cross_an_intersection(tmp_path):
