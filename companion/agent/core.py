@@ -22,16 +22,15 @@ with their models: fleet rules in `companion.fleet`, moving obstacles in
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 
-from companion import bus
+from companion import bus, compact
 from companion.agent import events as ev
 from companion.agent.diagnose import Diagnostics
 from companion.agent.geofence import Geofence
-from companion.agent.hazards import Hazards
+from companion.agent.hazards import FLEET_CHECK_S, Hazards
 from companion.agent.memory import FishMemory, FishState
 from companion.agent.voyage import Voyage
 from companion.config import FishConfig, FleetConfig
@@ -184,10 +183,15 @@ class FishCore:
         view, now = e.view, e.view.mono_s
         actions = []
         if self.mem.plan is not None and now - self.mem.last["plan"] >= PLAN_REPEAT_S:
-            # the same plan again (same seq): peers that joined, or whose link came up, since it was
-            # first published have it without a query; readers drop the duplicate
+            # the same plan again (same seq): JSON subscribers that joined, or whose link came up, since
+            # it was first published have it without a query (a peer reconnects seconds after a restart);
+            # readers drop the duplicate. The compact form repeats only once (`companion.compact`)
             self.mem.last["plan"] = now
-            actions.append(ev.PublishPlan(self.mem.plan, repeat=True))
+            self.mem.plan_repeats += 1
+            actions.append(ev.PublishPlan(self.mem.plan, repeat=self.mem.plan_repeats))
+        if now - self.mem.last["fleet"] >= FLEET_CHECK_S:
+            self.mem.last["fleet"] = now
+            actions += self.hazards.recheck_fleet(view)
         if now - self.mem.last["status"] >= STATUS_PERIOD_S:
             actions.append(self.mem.status(view))
         to_bus = now - self.mem.last["pose"] >= POSE_PERIOD_S
@@ -232,8 +236,8 @@ class FishCore:
         if abs(lag) <= max(RETIME_SHARE * self.mem.margin_s, RETIME_MIN_S) or k + 1 >= len(plan.cells):
             return []
         self.mem.route.schedule.shifted(lag)
-        self.mem.route.plan = dataclasses.replace(plan, seq=self.mem.next_seq(), stamp=now, cells=plan.cells[k:],
-                                              times=tuple(t + lag for t in plan.times[k:]))
+        # the stops re-timed, not the cells: receivers of the compact form sweep the same track from them
+        self.mem.route.plan = compact.retimed(plan, self.mem.next_seq(), now, lag, skip=k)
         actions = [self.mem.publish(view, self.mem.route.plan)]
         self.voyage.replan_if_conflicting(view, f"running {lag:+.1f} s off schedule")
         return actions

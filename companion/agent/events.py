@@ -115,7 +115,7 @@ class ClockTick:
 
 @dataclass(frozen=True)
 class PeriodicTick:
-    """End of a tick: plan repeat, status and pose."""
+    """End of a tick: plan repeat, the fleet check, status and pose."""
 
     view: VehicleView
 
@@ -234,7 +234,7 @@ class PublishPlan:
     """Publish a plan: into the local fleet state (unless a repeat) and onto the bus."""
 
     plan: Plan
-    repeat: bool = False
+    repeat: int = 0  # 0: a new plan; n: its n-th repeat
 
 
 @dataclass(frozen=True)
