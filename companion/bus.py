@@ -170,7 +170,9 @@ class Plan:
 
     The fish occupies ``cells[k]`` from ``times[k]`` to ``times[k + 1]``; the
     last cell from its time on, or until ``until`` for the committed part of a
-    plan (`companion.fleet.committed`; never on the wire). ``planned_round``
+    plan (`companion.fleet.committed`; never on the wire). ``slack_s`` widens
+    the margin round it, by how far its fish's clock disagrees with the
+    reader's (`companion.clocks`; never on the wire). ``planned_round``
     names the plans (fish id as a string -> seq) the route was made round;
     None where that is not known (a mission adopted after a restart).
     """
@@ -190,6 +192,7 @@ class Plan:
     replans: int = 0
     planned_round: dict[str, int] | None = None
     until: float | None = None
+    slack_s: float = 0.0
 
     @property
     def moving(self) -> bool:
@@ -265,11 +268,13 @@ def obstacles_payload(fleet: str, fish: int, stamp: float, blocked, cleared) -> 
 
 
 def status_payload(fleet: str, fish: int, stamp: float, state: str, detail: str, replans: int,
-                   sonar_rejected: int, sonar_skipped: int, link: dict) -> dict:
-    """A ``shoal.status/1`` dict: the agent's state, why, and its counters."""
+                   sonar_rejected: int, sonar_skipped: int, link: dict, clock: dict | None = None,
+                   bus_rejected: dict | None = None) -> dict:
+    """A ``shoal.status/1`` dict: the agent's state, why, and its counters; ``clock``: this fish's clock
+    offset to the fleet's and the fish whose clocks disagree with it; ``bus_rejected``: per topic."""
     return {"schema": SCHEMA_STATUS, "fleet": fleet, "fish": fish, "stamp": stamp, "state": state,
             "detail": detail, "replans": replans, "sonar_rejected": sonar_rejected,
-            "sonar_skipped": sonar_skipped, "link": link}
+            "sonar_skipped": sonar_skipped, "link": link, "clock": clock, "bus_rejected": bus_rejected or {}}
 
 
 def validate_obstacles(d: dict) -> dict:

@@ -278,6 +278,7 @@ class CompanionConfig:
     max_replans_per_min: int = 30
     fence_poll_s: float = 10.0  # the vehicle's geofence is downloaded again this often (0: only on changes)
     auto_timeout_s: float = 60.0  # AUTO asked for this long before the start counts as failed (and is reported)
+    bus_timeout_s: float = 3.0  # no other fish heard on the bus this long: the bus is lost (`companion.busloss`)
 
 
 @dataclass(frozen=True)
@@ -344,6 +345,7 @@ def _parse_companion(t: Table) -> CompanionConfig:
         max_replans_per_min=c.int("max_replans_per_min", d.max_replans_per_min, lo=1),
         fence_poll_s=c.float("fence_poll_s", d.fence_poll_s, lo=0.0),
         auto_timeout_s=c.float("auto_timeout_s", d.auto_timeout_s, lo=1.0, hi=3600.0),
+        bus_timeout_s=c.float("bus_timeout_s", d.bus_timeout_s, lo=0.5, hi=600.0),
     )
 
 

@@ -18,11 +18,13 @@ import queue
 import signal
 import sys
 import threading
+import time
 
 import numpy as np
 
 from companion import bus as busmod
 from companion.agent.executor import FishAgent
+from companion.busloss import Heard
 from companion.config import ConfigError, FleetConfig, load_fleet
 from companion.fleet import FleetState
 from companion.planner import plan_path
@@ -52,7 +54,8 @@ class Companion:
             self.session = zenoh.open(busmod.zenoh_config(z.mode, z.listen, z.connect, z.config_file,
                                                           wait_for_router=True))
             self.bus = busmod.Bus(self.session, cfg.fleet, z.fleet_key)
-        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus) for f in cfg.fish]
+        self.heard = Heard()  # the fish of other processes, by their samples (`companion.busloss`)
+        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard) for f in cfg.fish]
         self.local_ids = {f.id for f in cfg.fish}
         self.stop = threading.Event()
 
@@ -92,7 +95,13 @@ class Companion:
             if msg.fish not in self.local_ids:
                 log.info("fish %d %s the bus", msg.fish, "joined" if msg.data["alive"] else "left")
             return
+        now = time.monotonic()
+        if msg.fish not in self.local_ids:
+            self.heard.note(msg.fish, now)
         others = [a for a in self.agents if a.fish.id != msg.fish]
+        if msg.topic == "pose":  # a sample of its clock for every other fish here (`companion.clocks`)
+            for a in others:
+                a.events.put(("pose", (msg.data, now)))
         if msg.topic == "plan":
             plan = busmod.Plan.from_payload(msg.data)
             # a local fish's plan is already in the fleet state; its siblings still need to hear of it

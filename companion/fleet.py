@@ -75,8 +75,9 @@ class Conflict:
 
 
 def occupancy(plan: Plan, margin_s: float) -> list[tuple[Cell, float, float]]:
-    """The widened occupancy intervals of a plan (see module docstring)."""
+    """The widened occupancy intervals of a plan (see module docstring), by its ``slack_s`` too."""
     cells, times = plan.cells, plan.times
+    margin_s += plan.slack_s
     still = not plan.moving
     until = math.inf if plan.until is None else plan.until
     out = []
@@ -170,6 +171,7 @@ class Peer:
     pose: dict | None = None
     alive: bool = True
     lost_since: float | None = None
+    held: Plan | None = None  # where it may have stopped while it is not heard (`companion.busloss.silent_hold`)
 
 
 class FleetState:
@@ -181,6 +183,7 @@ class FleetState:
         self.release_after_s = release_after_s
         self.peers: dict[int, Peer] = {}
         self.stale = 0
+        self._slack: dict[tuple[int, int], float] = {}  # (fish, other) -> seconds other's clock disagrees with fish's
 
     def priority(self, fish: int) -> int:
         return self._priorities.get(fish, fish)
@@ -216,6 +219,11 @@ class FleetState:
             peer = self.peers.get(fish)
             return None if peer is None else peer.plan
 
+    def latest_pose(self, fish: int) -> dict | None:
+        with self._lock:
+            peer = self.peers.get(fish)
+            return None if peer is None else peer.pose
+
     def update_pose(self, pose: dict) -> None:
         with self._lock:
             self._peer(pose["fish"]).pose = pose
@@ -226,6 +234,17 @@ class FleetState:
             peer.alive = alive
             peer.lost_since = None if alive else (now if now is not None else time.monotonic())
 
+    def set_held(self, fish: int, held: Plan | None) -> None:
+        """The cells a fish that is not heard may have stopped in (None: it is heard again); respected
+        like its plan."""
+        with self._lock:
+            self._peer(fish).held = held
+
+    def set_clock_slack(self, fish: int, other: int, slack_s: float) -> None:
+        """Widen the margin ``fish`` keeps to ``other``'s plans by ``slack_s`` (0: their clocks agree)."""
+        with self._lock:
+            self._slack[(fish, other)] = slack_s
+
     def plans_to_respect(self, fish: int, now_mono: float | None = None,
                          commit_until: float | None = None) -> list[Plan]:
         """What fish must plan around (`respected`) of every other fish's latest plan."""
@@ -233,9 +252,10 @@ class FleetState:
                 if r is not None]
 
     def latest_plans(self, exclude: int) -> list[Plan]:
-        """The latest plan of every fish but ``exclude``."""
+        """The latest plan of every fish but ``exclude``, and where a fish that is not heard may hold."""
         with self._lock:
-            return [p.plan for p in self.peers.values() if p.fish != exclude and p.plan is not None]
+            return [plan for p in self.peers.values() if p.fish != exclude
+                    for plan in (p.plan, p.held) if plan is not None]
 
     def respects_all(self, fish: int, plan: Plan) -> bool:
         """Whether fish must keep clear of all of another fish's plan: that fish outranks it or is not moving."""
@@ -254,6 +274,9 @@ class FleetState:
             peer = self._peer(plan.fish)
             if peer.lost_since is not None and now_mono - peer.lost_since > self.release_after_s:
                 return None  # released: its last plan no longer holds its cells
+            slack = self._slack.get((fish, plan.fish), 0.0)
+        if slack:
+            plan = dataclasses.replace(plan, slack_s=slack)
         if self.respects_all(fish, plan):
             return plan
         return None if commit_until is None else committed(plan, commit_until)

@@ -278,17 +278,20 @@ def scenario_toml(rows: int, cols: int, fish: Iterable[tuple[int, tuple[int, int
 
 
 def fleet_toml(fleet: str, rows: int, cols: int, fish: Iterable[tuple[int, tuple[int, int]]], base_port: int,
-               listen: str, connect: Sequence[str] = (), chart: Path | None = None, planner: str = "") -> str:
+               listen: str, connect: Sequence[str] = (), chart: Path | None = None, planner: str = "",
+               mode: str = "peer") -> str:
     """A fleet config: fish ``(id, goal)``, fish i's vehicle on ``base_port + 10 (i - 1)``, Zenoh on ``listen``.
 
-    ``planner`` is a ``[planner]`` table as text (empty: the defaults).
+    ``planner`` is a ``[planner]`` table as text (empty: the defaults); ``mode`` "client": a client of the
+    routers at ``connect``, listening on nothing (``listen`` unused).
     """
     text = f'fleet = "{fleet}"\n' + grid_toml(rows, cols)
     if chart is not None:
         text += f'chart = "{chart}"\n'
     if planner:
         text += "\n" + planner
-    text += f'\n[zenoh]\nmode = "peer"\nlisten = ["{listen}"]\nconnect = {json.dumps(list(connect))}\n'
+    listening = json.dumps([] if mode == "client" else [listen])
+    text += f'\n[zenoh]\nmode = "{mode}"\nlisten = {listening}\nconnect = {json.dumps(list(connect))}\n'
     for fid, goal in fish:
         text += (f'\n[[fish]]\nid = {fid}\nconnection = "tcp:127.0.0.1:{base_port + 10 * (fid - 1)}"\n'
                  f"goal = [{goal[0]}, {goal[1]}]\n")

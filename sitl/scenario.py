@@ -26,7 +26,12 @@ error names the file and the field (``paper30.toml: fish[1].start: ...``):
     the same keys as the fleet config; ``fence = PATH``: a geofence the vehicle
     holds from the start (a GeoJSON or QGroundControl ``.plan`` file, relative
     to the scenario file; `companion.charts`), as if a ground station had
-    uploaded it.
+    uploaded it; ``clock_offset_s``: added to the UNIX time the vehicle reports
+    (SYSTEM_TIME and every time stamp), as a vehicle whose GPS time is off;
+    ``glitches = [[t, duration_s, north_m, east_m], ...]``: from sim time t for
+    duration_s the reported position (GLOBAL_POSITION_INT, LOCAL_POSITION_NED)
+    is off by north_m, east_m, as in a GPS or EKF glitch; the fish itself does
+    not move.
 ``[link]``
     Faults on every fish's link: ``loss`` (probability that each message, in
     either direction, is dropped), ``latency_ms`` (one-way delay, wall clock,
@@ -47,7 +52,9 @@ error names the file and the field (``paper30.toml: fish[1].start: ...``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+
 import numpy as np
 
 from companion.config import ConfigError, Table, load_toml, parse_grid, read_key
@@ -94,6 +101,19 @@ class FishConfig:
     sonar: SonarConfig = field(default_factory=SonarConfig)
     signing_key: bytes | None = field(default=None, repr=False)
     fence: tuple[MissionItem, ...] = ()
+    clock_offset_s: float = 0.0
+    glitches: tuple[tuple[float, float, float, float], ...] = ()
+
+    def glitch_at(self, t_s: float) -> tuple[float, float]:
+        """How far (north, east, metres) the reported position is off at sim time ``t_s``.
+
+        >>> FishConfig(1, (0, 0), glitches=((10.0, 1.0, 5.0, 0.0),)).glitch_at(10.5)
+        (5.0, 0.0)
+        """
+        for t, d, n, e in self.glitches:
+            if t <= t_s < t + d:
+                return n, e
+        return 0.0, 0.0
 
 
 @dataclass(frozen=True)
@@ -266,7 +286,7 @@ def _parse_fleet(t: Table, grid: GridSpec) -> tuple[FishConfig, ...]:
 
 def _parse_fish(f: Table, grid: GridSpec) -> FishConfig:
     _only(f, {"id", "start", "speed_mps", "turn_rate_dps", "heading_deg", "sonar", "signing_key_file", "signing_key_env",
-              "fence"})
+              "fence", "clock_offset_s", "glitches"})
     d = FishConfig(id=1, start=(0, 0))
     return FishConfig(
         id=f.int("id", lo=1, hi=254),
@@ -277,7 +297,20 @@ def _parse_fish(f: Table, grid: GridSpec) -> FishConfig:
         sonar=_parse_sonar(f.table("sonar")),
         signing_key=read_key(f, "signing_key", exact_len=32),
         fence=_parse_fence(f),
+        clock_offset_s=f.float("clock_offset_s", 0.0, lo=-86400.0, hi=86400.0),
+        glitches=_parse_glitches(f),
     )
+
+
+def _parse_glitches(f: Table) -> tuple[tuple[float, float, float, float], ...]:
+    out = []
+    for i, g in enumerate(f.list("glitches", [])):
+        ok = isinstance(g, list) and len(g) == 4 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in g)
+        if not ok or g[0] < 0 or g[1] <= 0 or max(abs(g[2]), abs(g[3])) > 10_000:
+            raise f.error(f"glitches[{i}]", f"expected [t_s >= 0, duration_s > 0, north_m, east_m], got {g!r}")
+        out.append(tuple(float(v) for v in g))
+    return tuple(out)
 
 
 def _parse_fence(f: Table) -> tuple[MissionItem, ...]:

@@ -67,7 +67,7 @@ def system_time(v: Vehicle):
 
 
 def global_position(v: Vehicle):
-    lat, lon = v.latlon if v.ekf_ready else (0.0, 0.0)
+    lat, lon = v.grid.ne_to_latlon(*v.reported_ne) if v.ekf_ready else (0.0, 0.0)
     vn, ve = v.pose.velocity_ne()
     alt_mm = round(-v.pose.depth_m * 1000)
     return M.MAVLink_global_position_int_message(
@@ -80,8 +80,9 @@ def local_position(v: Vehicle):
     if not v.ekf_ready:
         return None
     vn, ve = v.pose.velocity_ne()
+    north, east = v.reported_ne
     return M.MAVLink_local_position_ned_message(
-        v.time_boot_ms, v.pose.north_m - v.home_ne[0], v.pose.east_m - v.home_ne[1], v.pose.depth_m, vn, ve, 0.0,
+        v.time_boot_ms, north - v.home_ne[0], east - v.home_ne[1], v.pose.depth_m, vn, ve, 0.0,
     )
 
 

@@ -111,7 +111,14 @@ class Vehicle:
 
     @property
     def unix_usec(self) -> int:
-        return round((self.unix_start_s + self.t_s) * 1e6)
+        """The UNIX time the vehicle reports: sim time on the fleet clock, off by ``[[fish]] clock_offset_s``."""
+        return round((self.unix_start_s + self.t_s + self.cfg.clock_offset_s) * 1e6)
+
+    @property
+    def reported_ne(self) -> tuple[float, float]:
+        """Where the vehicle says it is: its position, off during a ``[[fish]] glitches`` entry."""
+        dn, de = self.cfg.glitch_at(self.t_s)
+        return self.pose.north_m + dn, self.pose.east_m + de
 
     @property
     def cell(self) -> tuple[int, int]:

@@ -213,16 +213,21 @@ class FleetRun:
 
     ``groups`` splits the fish among companion processes (``--fish``); process
     k listens on its own endpoint and connects to the endpoints of processes
-    before it.
+    before it, or, with ``client_of``, is a Zenoh client of the router at
+    ``client_of[k]`` (started by the caller; the recorder joins ``recorder_at``).
     """
 
     def __init__(self, tmp_path: Path, rows: int, cols: int, chart: np.ndarray, fish, groups=None,
-                 uncharted=(), scenario: Path | None = None, planner: str = PLANNER):
+                 uncharted=(), scenario: Path | None = None, planner: str = PLANNER, speedup: float = FLEET_SPEEDUP,
+                 client_of: list[str] | None = None, recorder_at: str | None = None):
         self.tmp = tmp_path
         self.fleet = f"e2e{free_port()}"
         self.goals = {fid: goal for fid, _, _, goal in fish}
         self.groups = groups or [sorted(self.goals)]
         self.base = free_port_base(max(self.goals) + 1)
+        self.speedup = speedup
+        self.client_of = client_of
+        self.recorder_at = recorder_at
         self.endpoints = [f"tcp/127.0.0.1:{free_port()}" for _ in self.groups]
         (tmp_path / "chart.map").write_text(format_movingai(chart))
         if scenario is None:
@@ -232,8 +237,9 @@ class FleetRun:
         self.configs = []
         for k, _ in enumerate(self.groups):
             path = tmp_path / f"fleet{k}.toml"
+            connect, mode = (self.endpoints[:k], "peer") if client_of is None else ([client_of[k]], "client")
             path.write_text(fleet_toml(self.fleet, rows, cols, sorted(self.goals.items()), self.base,
-                                       self.endpoints[k], self.endpoints[:k], tmp_path / "chart.map", planner))
+                                       self.endpoints[k], connect, tmp_path / "chart.map", planner, mode))
             self.configs.append(path)
         self.summary_path = tmp_path / "summary.json"
         self.stack = ExitStack()
@@ -245,13 +251,13 @@ class FleetRun:
     def __enter__(self) -> FleetRun:
         try:
             self.stack.enter_context(self.procs)
-            self.sitl = self.procs.emulator(self.scenario, speedup=FLEET_SPEEDUP, base_port=self.base,
+            self.sitl = self.procs.emulator(self.scenario, speedup=self.speedup, base_port=self.base,
                                             summary=self.summary_path, truth_log=self.tmp / "truth.jsonl",
                                             name="sitl")
             for k, group in enumerate(self.groups):
                 self.companions.append(self.procs.companion(self.configs[k], fish=self._fish(k),
                                                             name=f"companion{group}"))
-            self.recorder = Recorder(self.fleet, self.endpoints)
+            self.recorder = Recorder(self.fleet, self.endpoints if self.recorder_at is None else [self.recorder_at])
             self.stack.callback(self.recorder.close)
         except BaseException:
             self.stack.close()

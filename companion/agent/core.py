@@ -8,13 +8,15 @@ States (`FishState`)::
     RUNNING --at the goal--> REACHED
     RUNNING, HOLDING --no path--> HOLDING --map changes, the way opens--> replan
     any --vehicle silent--> LOST --link back--> the state before (a replan if it was moving or holding)
+    RUNNING --bus lost, another fish's last plan within reach--> BUS_LOST --bus back--> HOLDING, replan
 
 The core holds no socket, thread or clock: each event carries the vehicle as
 the link saw it and both clocks (`VehicleView`). Its parts: `Hazards` (the
 map, moving obstacles and other fish's plans), `Geofence` (the vehicle's fence
 on the chart), `Voyage` (planning, the mission, what is published),
 `Diagnostics` (why a fish does not get going: no heartbeat, no position, AUTO
-refused), `FishMemory` (what they share). The rules live
+refused), `BusWatch` (a bus that is lost, fish that are not heard),
+`ClockWatch` (the other fish's clocks), `FishMemory` (what they share). The rules live
 with their models: fleet rules in `companion.fleet`, moving obstacles in
 `companion.world`, the swept track in `companion.track`, replan timing in
 `companion.agent.replan`, planning fallbacks in `companion.agent.planning`.
@@ -29,6 +31,8 @@ import numpy as np
 
 from companion import bus
 from companion.agent import events as ev
+from companion.agent.buswatch import BusWatch
+from companion.agent.clockwatch import ClockWatch
 from companion.agent.diagnose import Diagnostics
 from companion.agent.geofence import Geofence
 from companion.agent.hazards import Hazards
@@ -69,6 +73,8 @@ class FishCore:
         self.voyage = Voyage(cfg, self.mem, self.world, fleet)
         self.geofence = Geofence(cfg, self.mem, self.world, self.hazards)
         self.diagnostics = Diagnostics(self.mem, cfg.companion.position_timeout_s, cfg.companion.auto_timeout_s)
+        self.buswatch = BusWatch(cfg, self.mem, fleet, self.hazards, self.voyage)
+        self.clockwatch = ClockWatch(self.mem, fleet, self.hazards)
         self._before_lost = FishState.CONNECTING
         self.start_by: float | None = None  # monotonic: waiting to plan the first route until then at most
         h, v = self.hazards, self.voyage
@@ -80,6 +86,7 @@ class FishCore:
             ev.Planned: v.on_planned, ev.Uploaded: v.on_uploaded, ev.MissionStarted: self._on_started,
             ev.Stopped: v.on_stopped, ev.FenceDownloaded: self.geofence.on_downloaded,
             ev.ConnectWaiting: self.diagnostics.on_connect_waiting,
+            ev.BusCheck: self.buswatch.on_bus_check, ev.PoseHeard: self.clockwatch.on_pose_heard,
         }
 
     @property
@@ -175,7 +182,9 @@ class FishCore:
             actions += self._check_progress(view)
             if self.mem.state == FishState.RUNNING:
                 self.hazards.check_moving(view)
-        due = self.mem.replan.take(view.mono_s, view.fleet_s) if view.fleet_s >= self.mem.observe_until else None
+        # a fish holding for the bus replans when the bus is back (`BusWatch`)
+        due = self.mem.replan.take(view.mono_s, view.fleet_s) if (
+            view.fleet_s >= self.mem.observe_until and self.mem.state != FishState.BUS_LOST) else None
         if due is not None:
             actions += self.voyage.start_replan(view, *due)
         return actions

@@ -99,6 +99,25 @@ class PlanHeard:
 
 
 @dataclass(frozen=True)
+class PoseHeard:
+    """Another fish's ``shoal.pose/1``, and when it arrived (``arrival_mono``, the companion's monotonic
+    clock): its stamp against this fish's clock at arrival tells their clocks' offset (`companion.clocks`)."""
+
+    view: VehicleView
+    pose: dict
+    arrival_mono: float
+
+
+@dataclass(frozen=True)
+class BusCheck:
+    """What the bus brings: ``heard`` maps each fish of another process heard so far to the monotonic
+    time it was last heard (`companion.busloss`)."""
+
+    view: VehicleView
+    heard: dict[int, float]
+
+
+@dataclass(frozen=True)
 class ObstaclesHeard:
     """Another fish's ``shoal.obstacles/1`` report."""
 
@@ -262,3 +281,4 @@ class PublishStatus:
     replans: int
     sonar_rejected: int
     sonar_skipped: int
+    clock: dict | None = None  # this clock's offset to the fleet's and the fish that disagree (`ClockWatch`)

@@ -21,6 +21,7 @@ from companion.agent import events as ev
 from companion.agent.core import FishCore
 from companion.agent.memory import FishLog
 from companion.agent.planning import plan_route
+from companion.busloss import Heard
 from companion.config import FishConfig, FleetConfig
 from companion.fleet import FleetState
 from companion.mavlink import MODE_AUTO, MODE_POSHOLD
@@ -38,8 +39,10 @@ class FishAgent:
     """Everything the companion does for one fish: the link, and its core's decisions carried out."""
 
     def __init__(self, cfg: FleetConfig, fish: FishConfig, chart: np.ndarray | None,
-                 fleet: FleetState, bus: busmod.Bus | None):
+                 fleet: FleetState, bus: busmod.Bus | None, heard: Heard | None = None):
+        """``heard``: when the fish of other processes were last heard (the daemon's dispatcher notes them)."""
         self.cfg, self.fish, self.fleet, self.bus = cfg, fish, fleet, bus
+        self.heard = heard if heard is not None else Heard()
         self.log = FishLog(log, {"fish": fish.id})
         self.core = FishCore(cfg, fish, chart, fleet, seq=int(time.time() * 1000))
         self.link: VehicleLink | None = None
@@ -120,7 +123,11 @@ class FishAgent:
             return  # nothing else to do: what arrives meanwhile waits in the queues
         readings = _drain(self.link.obstacles, SONAR_BATCH)
         self.carry_out(core.handle(ev.SonarReadings(self.view(), tuple(readings))))
+        self.carry_out(core.handle(ev.BusCheck(self.view(), self.heard.snapshot())))
         for kind, payload in _drain(self.events):
+            if kind == "pose":
+                self.carry_out(core.handle(ev.PoseHeard(self.view(), *payload)))
+                continue
             event = ev.PlanHeard if kind == "plan" else ev.ObstaclesHeard
             self.carry_out(core.handle(event(self.view(), payload)))
         self.carry_out(core.handle(ev.ClockTick(self.view())))
@@ -208,7 +215,8 @@ class FishAgent:
         t = self.link.fleet_time() if self.link is not None else None
         self.bus.publish("status", busmod.status_payload(
             self.cfg.fleet, self.fish.id, t if t is not None else time.time(), a.state, a.detail, a.replans,
-            a.sonar_rejected, a.sonar_skipped, self.link.stats() if self.link is not None else {}))
+            a.sonar_rejected, a.sonar_skipped, self.link.stats() if self.link is not None else {}, a.clock,
+            dict(self.bus.rejected)))
 
 
 def _drain(q: queue.Queue, limit: int | None = None) -> list:

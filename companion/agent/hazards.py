@@ -182,7 +182,12 @@ class Hazards:
         if other != self.fleet.latest_plan(other.fish):
             return []  # a newer plan of that fish is in already
         bound = self.fleet.binding(self.mem.fish.id, self.mem.plan, other, self.mem.commit_until(view.fleet_s), view.mono_s)
-        if bound is None:
+        return [] if bound is None else self.react_to(view, bound)
+
+    def react_to(self, view: ev.VehicleView, bound: bus.Plan) -> list:
+        """Replan when the plan ahead runs into ``bound`` (what of another fish's plan binds this one);
+        stop first when that fish is still right on its way."""
+        if self.mem.plan is None or self.mem.state != FishState.RUNNING:
             return []
         c = first_conflict(self.mem.remaining_plan(view.fleet_s), bound, check_margin(self.mem.margin_s))
         if c is None:

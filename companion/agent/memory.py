@@ -33,6 +33,7 @@ class FishState(str, Enum):
     HOLDING = "holding"
     REACHED = "reached"
     LOST = "lost"
+    BUS_LOST = "bus_lost"  # stopped: the bus is lost and another fish's last plan is within reach
 
 
 class FishLog(logging.LoggerAdapter):
@@ -74,6 +75,7 @@ class FishMemory:
         self.observe_until = 0.0  # fleet time: a stopped fish replans only after watching until then
         self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells
         self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
+        self.clock: dict | None = None  # published in every status (`companion.agent.clockwatch`)
 
     @property
     def plan(self) -> bus.Plan | None:
@@ -105,7 +107,8 @@ class FishMemory:
     def status(self, view: ev.VehicleView) -> ev.PublishStatus:
         """On every state change, and every `STATUS_PERIOD_S` with fresh counters (the monitor shows them)."""
         self.last["status"] = view.mono_s
-        return ev.PublishStatus(self.state.value, self.detail, self.replans, self.sonar_rejected, self.sonar_skipped)
+        return ev.PublishStatus(self.state.value, self.detail, self.replans, self.sonar_rejected, self.sonar_skipped,
+                                self.clock)
 
     def publish(self, view: ev.VehicleView, plan: bus.Plan) -> ev.PublishPlan:
         self.last["plan"] = view.mono_s

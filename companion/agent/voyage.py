@@ -219,6 +219,11 @@ class Voyage:
         return [ev.Stop(why, None)] + self._still(view, "no_path", cell) + self.mem.set_state(
             view, FishState.HOLDING, f"{why}: holding at {list(cell)}, status no_path")
 
+    def stop_and_hold(self, view: ev.VehicleView, why: str, state: FishState) -> list:
+        """Stop (POSHOLD) and publish a plan that holds the cells where the fish is (status "holding")."""
+        return [ev.Stop(why, None)] + self._still(view, "holding", self.mem.cell(view)) + self.mem.set_state(
+            view, state, why)
+
     def reached(self, view: ev.VehicleView) -> list:
         return self._still(view, "reached", self.mem.goal) + self.mem.set_state(
             view, FishState.REACHED, f"reached goal {list(self.mem.goal)}")

@@ -1,0 +1,83 @@
+"""How far another fish's clock is from this fish's, from the stamps of what it publishes.
+
+Plans are timed on each vehicle's clock (SYSTEM_TIME: GPS time on a real
+vehicle), so a vehicle whose clock is off publishes plans that are wrong for
+everybody else by that much. Every pose a fish publishes carries its clock's
+time at sending; the receiver compares that stamp with its own fleet clock at
+arrival. Delivery takes time, so each sample ``stamp - arrival`` is below the
+true offset by that sample's delay: the estimate is the largest of the last
+`WINDOW` samples (the least delayed one).
+
+Zenoh's sample timestamps are hybrid logical clocks on each process's system
+clock, not on the vehicle's: companions on one machine, or on machines synced
+by NTP, agree on them whatever a vehicle's clock says, so they cannot show a
+vehicle clock that is off; the pose stamps can.
+
+A fish disagrees when its offset is more than `DISAGREE_SHARE` of the safety
+margin (`disagrees`): the fleet plans round it with the margin widened by the
+offset (`companion.fleet.FleetState.set_clock_slack`) rather than trust its
+times. Which clock is off is decided by the majority (`own_offset`): this
+fish's offset to the fleet is minus the median of every fish's offset to it,
+its own (0) included.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections import deque
+
+WINDOW = 10  # samples per fish (5 s of poses at 2 Hz)
+MIN_SAMPLES = 4  # before a fish's offset is trusted
+# A clock off by more than this share of the safety margin (1 s of the default 3 s) is reported and
+# planned round with a widened margin; conflicts are checked at 0.6 of the margin
+# (`companion.fleet.CONFLICT_TOLERANCE`), so a smaller offset is inside what the fleet tolerates anyway.
+DISAGREE_SHARE = 1 / 3
+
+
+class ClockOffsets:
+    """Each other fish's clock offset to this fish's (theirs minus ours, seconds).
+
+    >>> c = ClockOffsets()
+    >>> for k in range(5):
+    ...     c.add(2, stamp_s=100.0 + k + 2.0, arrival_s=100.0 + k + 0.05 * (k % 2))
+    >>> c.offset(2), c.offset(3)
+    (2.0, None)
+    """
+
+    def __init__(self) -> None:
+        self._samples: dict[int, deque[float]] = {}
+
+    def add(self, fish: int, stamp_s: float, arrival_s: float) -> None:
+        """One pose of ``fish``: its stamp (its clock) and when it arrived (this fish's clock)."""
+        self._samples.setdefault(fish, deque(maxlen=WINDOW)).append(stamp_s - arrival_s)
+
+    def offset(self, fish: int) -> float | None:
+        s = self._samples.get(fish)
+        return max(s) if s is not None and len(s) >= MIN_SAMPLES else None
+
+    def offsets(self) -> dict[int, float]:
+        return {f: o for f in self._samples if (o := self.offset(f)) is not None}
+
+    def forget(self, fish: int) -> None:
+        """Start ``fish``'s estimate over (its vehicle restarted, or this one's clock jumped)."""
+        self._samples.pop(fish, None)
+
+
+def own_offset(offsets: dict[int, float]) -> float | None:
+    """This fish's clock offset to the fleet's: minus the median of the others' offsets to it and its own 0.
+
+    >>> own_offset({1: -2.0, 3: -2.0}), own_offset({2: 2.0, 3: 0.0}), own_offset({})
+    (2.0, 0.0, None)
+    """
+    if not offsets:
+        return None
+    return -statistics.median([0.0, *offsets.values()]) + 0.0
+
+
+def disagrees(offset_s: float, margin_s: float) -> bool:
+    """Whether an offset is more than `DISAGREE_SHARE` of the safety margin.
+
+    >>> disagrees(2.0, 3.0), disagrees(-0.5, 3.0)
+    (True, False)
+    """
+    return abs(offset_s) > DISAGREE_SHARE * margin_s
