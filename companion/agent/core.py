@@ -171,6 +171,8 @@ class FishCore:
             if self._before_lost in (FishState.RUNNING, FishState.HOLDING):
                 self.mem.replan.request("link back", now=e.view.mono_s, urgent_at=-math.inf)
             return self.mem.set_state(e.view, self._before_lost, "link back")
+        if not e.view.lost and e.view.state.position is not None:
+            self.mem.position_check.update(e.view.state.position, e.view.mono_s, e.view.clock_rate)
         return []
 
     def _on_clock(self, e: ev.ClockTick) -> list:
@@ -178,6 +180,8 @@ class FishCore:
         if self.start_by is not None:
             self._check_start(view)
         actions = self.geofence.due(view)
+        if self.mem.position_check.suspect:
+            return actions  # nothing is decided on a position that jumped (`companion.agent.glitch`)
         if self.mem.state == FishState.RUNNING:
             actions += self._check_progress(view)
             if self.mem.state == FishState.RUNNING:
@@ -201,7 +205,7 @@ class FishCore:
             actions.append(self.mem.status(view))
         to_bus = now - self.mem.last["pose"] >= POSE_PERIOD_S
         st = view.state
-        if st.position is not None and view.fleet_s is not None:
+        if st.position is not None and view.fleet_s is not None and not self.mem.position_check.suspect:
             actions.append(ev.PublishPose(bus.pose_payload(
                 self.cfg.fleet, self.mem.fish.id, view.fleet_s, st.position, st.heading_deg, self.mem.cell(view),
                 self.mem.state.value, view.lost, st.armed, st.custom_mode), to_bus=to_bus))

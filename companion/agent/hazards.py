@@ -61,6 +61,9 @@ class Hazards:
         ignore = None
         total = Change()
         for reading in e.readings:
+            if reading.position is not None and not self.mem.position_check.believes(reading.position, e.view.clock_rate):
+                self.mem.sonar_skipped += 1  # taken at a position that jumped (`companion.agent.glitch`)
+                continue
             try:
                 scan, n, east = deskew(reading, self.mem.spec, e.view.clock_rate)
             except BadScan as exc:

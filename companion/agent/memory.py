@@ -14,6 +14,7 @@ from enum import Enum
 
 from companion import bus
 from companion.agent import events as ev
+from companion.agent.glitch import PositionCheck
 from companion.agent.replan import ReplanScheduler
 from companion.config import FishConfig, FleetConfig
 from companion.fleet import commit_until
@@ -76,6 +77,7 @@ class FishMemory:
         self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells
         self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
         self.clock: dict | None = None  # published in every status (`companion.agent.clockwatch`)
+        self.position_check = PositionCheck(self.spec, fish.speed_mps, self.log)
 
     @property
     def plan(self) -> bus.Plan | None:
