@@ -46,6 +46,9 @@ TOPICS = {"plan": SCHEMA_PLAN, "pose": SCHEMA_POSE, "obstacles": SCHEMA_OBSTACLE
 PLAN_STATUSES = frozenset({"planned", "no_path", "holding", "reached"})
 JSON = "application/json"
 QUERY_TIMEOUT_S = 2.0
+# What one payload may cost a reader, far above any real one (a 100 x 100 diagonal's plan: ~300 cells, 6 kB)
+MAX_PAYLOAD_BYTES, MAX_CELLS = 65_536, 4_096  # cells (and waypoints) in a plan or an obstacles report
+REJECT_LOG_FIRST, REJECT_LOG_EVERY = 10, 1_000  # rejections logged one by one per topic, then every 1000th
 
 
 class PayloadError(ValueError):
@@ -92,6 +95,8 @@ def _need(d: dict, name: str, kinds, schema: str):
 
 
 def _cells(v, name: str, schema: str) -> list[tuple[int, int]]:
+    if isinstance(v, list) and len(v) > MAX_CELLS:
+        raise PayloadError(f"{schema}: field {name!r} has {len(v)} cells, over {MAX_CELLS}")
     if not isinstance(v, list) or not all(
         isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in c)
         for c in v
@@ -102,6 +107,8 @@ def _cells(v, name: str, schema: str) -> list[tuple[int, int]]:
 
 def decode(payload: bytes, schema: str) -> dict:
     """Parse JSON and check the common fields of a schema (``schema``, ``fleet``, ``fish``, ``stamp``)."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise PayloadError(f"{schema}: payload of {len(payload)} bytes is over {MAX_PAYLOAD_BYTES}")
     try:
         d = json.loads(bytes(payload).decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -136,7 +143,9 @@ def validate_plan(d: dict) -> dict:
         raise PayloadError(f"{s}: times must be {len(cells)} finite numbers, one per cell")
     if any(b < a for a, b in zip(times, times[1:])):
         raise PayloadError(f"{s}: times must not decrease")
-    for i, w in enumerate(_need(d, "waypoints", list, s)):
+    if len(_need(d, "waypoints", list, s)) > MAX_CELLS:
+        raise PayloadError(f"{s}: field 'waypoints' has over {MAX_CELLS} entries")
+    for i, w in enumerate(d["waypoints"]):
         if not isinstance(w, dict) or not all(k in w for k in ("lat", "lon", "depth", "row", "col")):
             raise PayloadError(f"{s}: waypoints[{i}] needs lat, lon, depth, row, col")
     _need(d, "length_m", (int, float), s)
@@ -170,9 +179,8 @@ class Plan:
 
     The fish occupies ``cells[k]`` from ``times[k]`` to ``times[k + 1]``; the
     last cell from its time on, or until ``until`` for the committed part of a
-    plan (`companion.fleet.committed`; never on the wire). ``slack_s`` widens
-    the margin round it, by how far its fish's clock disagrees with the
-    reader's (`companion.clocks`; never on the wire). ``planned_round``
+    plan (`companion.fleet.committed`), widened by ``slack_s`` (a clock that
+    disagrees: `companion.clocks`); neither is on the wire. ``planned_round``
     names the plans (fish id as a string -> seq) the route was made round;
     None where that is not known (a mission adopted after a restart).
     """
@@ -268,10 +276,8 @@ def obstacles_payload(fleet: str, fish: int, stamp: float, blocked, cleared) -> 
 
 
 def status_payload(fleet: str, fish: int, stamp: float, state: str, detail: str, replans: int,
-                   sonar_rejected: int, sonar_skipped: int, link: dict, clock: dict | None = None,
-                   bus_rejected: dict | None = None) -> dict:
-    """A ``shoal.status/1`` dict: the agent's state, why, and its counters; ``clock``: this fish's clock
-    offset to the fleet's and the fish whose clocks disagree with it; ``bus_rejected``: per topic."""
+                   sonar_rejected: int, sonar_skipped: int, link: dict, clock=None, bus_rejected=None) -> dict:
+    """A ``shoal.status/1`` dict: the agent's state, why, its counters, its clock (`companion.clocks`)."""
     return {"schema": SCHEMA_STATUS, "fleet": fleet, "fish": fish, "stamp": stamp, "state": state,
             "detail": detail, "replans": replans, "sonar_rejected": sonar_rejected,
             "sonar_skipped": sonar_skipped, "link": link, "clock": clock, "bus_rejected": bus_rejected or {}}
@@ -471,14 +477,18 @@ class Bus:
                 if self.fleet_key and not verify(d, self.fleet_key):
                     raise PayloadError("plan has no valid HMAC tag for the fleet key")
         except PayloadError as exc:
-            self._reject(topic, f"{k}: {exc}")
+            self.reject(topic, f"{k}: {exc}")
             return None
         return Message(topic, fish, d)
 
-    def _reject(self, topic: str, why: str) -> None:
+    def reject(self, topic: str, why: str) -> None:
+        """Count a payload of ``topic`` that is not used and say why (not every time: a flood of log lines)."""
         with self._lock:
-            self.rejected[topic] = self.rejected.get(topic, 0) + 1
-        log.warning("bus: rejected %s", why)
+            n = self.rejected[topic] = self.rejected.get(topic, 0) + 1
+        if n <= REJECT_LOG_FIRST:
+            log.warning("bus: rejected %s", why)
+        elif n % REJECT_LOG_EVERY == 0:
+            log.warning("bus: %d %s payloads rejected so far; the latest: %s", n, topic, why)
 
     def close(self) -> None:
         for fish in list(self._tokens):

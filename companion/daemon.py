@@ -43,6 +43,7 @@ class Companion:
         if priorities is None:
             priorities = {f.id: f.priority for f in cfg.fish}
         self.fleet_state = FleetState(priorities, cfg.companion.release_after_s)
+        self.fleet_ids = frozenset(priorities)
         self.session = None
         self.bus = None
         if use_bus:
@@ -64,7 +65,8 @@ class Companion:
                    for a in self.agents]
         if self.bus is not None:
             for plan in self.bus.query_plans():  # the fleet as it stands (also our own plans before a restart)
-                self.fleet_state.update_plan(busmod.Plan.from_payload(plan))
+                if self._foreign("plan", plan["fish"], plan) is None:
+                    self.fleet_state.update_plan(busmod.Plan.from_payload(plan))
             for a in self.agents:
                 self.bus.announce(a.fish.id)
             threads.append(threading.Thread(target=self._dispatch, name="bus", daemon=True))
@@ -89,7 +91,21 @@ class Companion:
                 continue
             self.handle(msg)
 
+    def _foreign(self, topic: str, fish: int, data: dict | None) -> str | None:
+        """Why a valid payload is not of this fleet: a fish id the config does not have, cells off the grid."""
+        if fish not in self.fleet_ids:
+            return f"fish {fish} is not in this fleet"
+        cells = data.get("cells", ()) if topic in ("plan", "obstacles") else ()
+        off = next((c for c in cells if not self.cfg.grid.contains(tuple(c))), None)
+        return None if off is None else f"fish {fish}: cell {off} is off the grid"
+
     def handle(self, msg: busmod.Message) -> None:
+        if msg.fish not in self.fleet_ids and msg.topic == "alive":
+            return  # a token of no fish of the fleet: nothing to count, nothing to do
+        why = None if msg.topic == "alive" else self._foreign(msg.topic, msg.fish, msg.data)
+        if why is not None:
+            self.bus.reject(msg.topic, why)
+            return
         if msg.topic == "alive":
             self.fleet_state.set_alive(msg.fish, msg.data["alive"])
             if msg.fish not in self.local_ids:

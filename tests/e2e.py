@@ -168,8 +168,12 @@ def chart_scenario_toml(rows: int, cols: int, fish, uncharted: list[tuple[int, i
 class Recorder:
     """A test-owned Zenoh session on ``shoal/<fleet>/**``: every sample, parsed as JSON, in arrival order."""
 
-    def __init__(self, fleet: str, connect: list[str]):
+    def __init__(self, fleet: str, connect: list[str], accept=None):
+        """``accept(key, payload)``: which samples to keep (default: all); those that are not JSON are
+        never kept, only counted (``dropped``)."""
         conf = zenoh_config("peer", (), connect)
+        self.accept = accept or (lambda k, d: True)
+        self.dropped = 0
         conf.insert_json5("listen/endpoints", "[]")
         self.fleet = fleet
         self.session = zenoh.open(conf)
@@ -197,7 +201,14 @@ class Recorder:
             except queue.Empty:
                 k = None
             if k is not None:
-                self.samples.append((k, json.loads(payload)))
+                try:
+                    d = json.loads(payload)
+                except ValueError:
+                    d = None
+                if isinstance(d, dict) and self.accept(k, d):
+                    self.samples.append((k, d))
+                else:
+                    self.dropped += 1
             if done(self):
                 return
         states = {f: p["status"] for f, p in self.latest().items()}
@@ -219,7 +230,7 @@ class FleetRun:
 
     def __init__(self, tmp_path: Path, rows: int, cols: int, chart: np.ndarray, fish, groups=None,
                  uncharted=(), scenario: Path | None = None, planner: str = PLANNER, speedup: float = FLEET_SPEEDUP,
-                 client_of: list[str] | None = None, recorder_at: str | None = None):
+                 client_of: list[str] | None = None, recorder_at: str | None = None, accept=None):
         self.tmp = tmp_path
         self.fleet = f"e2e{free_port()}"
         self.goals = {fid: goal for fid, _, _, goal in fish}
@@ -228,6 +239,7 @@ class FleetRun:
         self.speedup = speedup
         self.client_of = client_of
         self.recorder_at = recorder_at
+        self.accept = accept  # which samples the recorder keeps (`Recorder`)
         self.endpoints = [f"tcp/127.0.0.1:{free_port()}" for _ in self.groups]
         (tmp_path / "chart.map").write_text(format_movingai(chart))
         if scenario is None:
@@ -257,7 +269,8 @@ class FleetRun:
             for k, group in enumerate(self.groups):
                 self.companions.append(self.procs.companion(self.configs[k], fish=self._fish(k),
                                                             name=f"companion{group}"))
-            self.recorder = Recorder(self.fleet, self.endpoints if self.recorder_at is None else [self.recorder_at])
+            self.recorder = Recorder(self.fleet, self.endpoints if self.recorder_at is None else [self.recorder_at],
+                                     self.accept)
             self.stack.callback(self.recorder.close)
         except BaseException:
             self.stack.close()
