@@ -61,3 +61,54 @@ class Corpus:
         if kind == "unknown_pose":
             return k("pose", UNKNOWN_FISH), self._unknown_pose
         return k("obstacles"), bus.encode(bus.obstacles_payload(self.fleet, fish, 0.0, [self._off_grid], []))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The flooder as a process of its own (so that the test's recorder does not slow it down): waits to
+    hear a pose of the fleet, publishes the corpus with blocking congestion control (none dropped on the
+    way), prints ``flood sent N``, and keeps its session open until it is stopped (closing it at once
+    would drop what is still queued)."""
+    import argparse
+    import signal
+    import threading
+
+    import zenoh
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--fleet", required=True)
+    ap.add_argument("--key", required=True, help="the fleet key, hex")
+    ap.add_argument("--fish", type=int, nargs="+", required=True)
+    ap.add_argument("--grid", type=int, nargs=2, required=True, metavar=("ROWS", "COLS"))
+    ap.add_argument("-n", type=int, required=True)
+    args = ap.parse_args(argv)
+    corpus = Corpus(args.fleet, bytes.fromhex(args.key), args.fish, *args.grid, seed=16)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    conf = bus.zenoh_config("peer", (), [args.connect])
+    conf.insert_json5("listen/endpoints", "[]")
+    with zenoh.open(conf) as session:
+        heard = threading.Event()
+        # the callback only sets an event (zenoh-python: no blocking, no API calls in callbacks)
+        sub = session.declare_subscriber(f"shoal/{args.fleet}/fish/*/pose", lambda s: heard.set())
+        # a pose heard: the session with the companion is up and its subscriptions are known here
+        if not heard.wait(30.0):
+            print("flood: no pose of the fleet heard", flush=True)
+            return 1
+        sub.undeclare()
+        print("flood: started", flush=True)
+        pubs = {}
+        for i in range(args.n):
+            k, payload = corpus.hostile(i)
+            if k not in pubs:
+                pubs[k] = session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+            pubs[k].put(payload)
+        print(f"flood sent {args.n}", flush=True)
+        stop.wait()
+        for p in pubs.values():
+            p.undeclare()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,10 +1,10 @@
 """A flood on the bus end to end: hostile payloads on the fleet's keys (`flood.Corpus`) while three fish cross.
 
 One companion process serves the three fish, with a fleet key (plans are
-HMAC-tagged). A test-owned Zenoh session publishes `FLOOD` hostile payloads
-(100,000 with ``SHOAL_LONG=1``) on the fleet's keys, from the moment the
-companion is up, with blocking congestion control so that none is dropped on
-the way. The verdict:
+HMAC-tagged). A flooder process (``tests/flood.py``) publishes `FLOOD`
+hostile payloads (100,000 with ``SHOAL_LONG=1``) on the fleet's keys, from
+the moment it hears the fleet, with blocking congestion control so that none
+is dropped on the way. The verdict:
 
 * the companion keeps running and exits cleanly; the emulator's ground truth
   has 0 collisions and every fish at its goal;
@@ -23,17 +23,16 @@ from __future__ import annotations
 
 import json
 import os
-import threading
+import sys
 
 import numpy as np
 import pytest
-import zenoh
 from e2e import FleetRun
-from flood import FORGED_SEQ, Corpus
+from flood import FORGED_SEQ
+from procs import ROOT
 from test_bus_loss_e2e import FISH
 
 from companion import bus
-from companion.bus import zenoh_config
 
 pytestmark = pytest.mark.slow
 
@@ -42,6 +41,7 @@ LONG = os.environ.get("SHOAL_LONG") == "1"
 FLOOD = 100_000 if LONG else 20_000
 KEY = bytes(range(32))
 IDS = [f for f, *_ in FISH]
+FLOOD_S = 600.0  # wall s the flooder may take: the companion takes each payload on its Zenoh thread
 
 
 def with_fleet_key(run: FleetRun, tmp_path) -> None:
@@ -63,35 +63,10 @@ def genuine(k: str, d: dict) -> bool:
     return parsed[2] != "plan" or bus.verify(d, KEY)
 
 
-def flood(endpoint: str, corpus: Corpus, n: int, sent: list[int], release: threading.Event) -> None:
-    """Publish ``n`` hostile payloads, then keep the session open until ``release`` (closing it at once
-    would drop what is still queued in it)."""
-    conf = zenoh_config("peer", (), [endpoint])
-    conf.insert_json5("listen/endpoints", "[]")
-    with zenoh.open(conf) as session:
-        heard = threading.Event()
-        # the callback only sets an event (zenoh-python: no blocking, no API calls in callbacks)
-        sub = session.declare_subscriber(f"shoal/{corpus.fleet}/fish/*/pose", lambda s: heard.set())
-        # a pose heard: the session with the companion is up and its subscriptions are known here, so
-        # no payload goes out before anybody is there to count it
-        assert heard.wait(30.0), "the flooder heard no pose of the fleet"
-        sub.undeclare()
-        pubs = {}
-        for i in range(n):
-            k, payload = corpus.hostile(i)
-            if k not in pubs:  # blocking: every payload reaches the companion, none is dropped on the way
-                pubs[k] = session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
-            pubs[k].put(payload)
-            sent[0] += 1
-        release.wait(120.0)
-        for p in pubs.values():
-            p.undeclare()
-
-
 def rejected(run: FleetRun) -> int:
     """The companion's count of rejected payloads, from the latest status it published."""
-    statuses = [d for k, d in run.recorder.samples if k.endswith("/status")]
-    return sum(statuses[-1].get("bus_rejected", {}).values()) if statuses else 0
+    latest = next((d for k, d in reversed(run.recorder.samples) if k.endswith("/status")), {})
+    return sum(latest.get("bus_rejected", {}).values())
 
 
 def planning_times(run: FleetRun) -> list[float]:
@@ -105,40 +80,36 @@ def p95(xs: list[float]) -> float:
     return xs[min(len(xs) - 1, round(0.95 * (len(xs) - 1)))]
 
 
-def run_fleet(tmp_path, n_flood: int) -> tuple[list[float], int, int]:
-    """One run; (planning times, payloads sent, payloads the companion counted as rejected)."""
+def run_fleet(tmp_path, n_flood: int) -> tuple[list[float], int]:
+    """One run; (planning times, payloads the companion counted as rejected)."""
     tmp_path.mkdir(exist_ok=True)
     run = FleetRun(tmp_path, ROWS, COLS, np.zeros((ROWS, COLS), bool), FISH, accept=genuine)
     with_fleet_key(run, tmp_path)
-    sent = [0]
     with run:
-        corpus = Corpus(run.fleet, KEY, IDS, ROWS, COLS, seed=16)
-        release = threading.Event()
-        flooder = threading.Thread(target=flood, args=(run.endpoints[0], corpus, n_flood, sent, release), daemon=True)
-        flooder.start()
-        try:
-            run.wait_all_reached(120.0)
-            if n_flood:
-                run.recorder.wait_until(lambda r: rejected(run) >= n_flood, 60.0, "every hostile payload counted")
-            count = rejected(run)
-        finally:
-            release.set()
-            flooder.join(30.0)
-        assert not flooder.is_alive() and sent[0] == n_flood, sent
+        if n_flood:
+            flooder = run.procs.start("flooder", [sys.executable, str(ROOT / "tests" / "flood.py"), "--connect",
+                                                  run.endpoints[0], "--fleet", run.fleet, "--key", KEY.hex(), "--fish",
+                                                  *map(str, IDS), "--grid", str(ROWS), str(COLS), "-n", str(n_flood)],
+                                      env={"PYTHONPATH": str(ROOT)})
+        run.wait_all_reached(120.0)
+        if n_flood:
+            flooder.wait_for(f"flood sent {n_flood}", FLOOD_S)
+            run.recorder.wait_until(lambda r: rejected(run) >= n_flood, 60.0, f"{n_flood} hostile payloads counted")
+        count = rejected(run)
         run.assert_arrived_without_collisions()  # the companion exited 0 too
     newest = {f: p["seq"] for f, p in run.recorder.latest().items()}  # its first plan may have gone unheard
     for p in run.recorder.plans():
         for fish, seq in (p.get("planned_round") or {}).items():
             assert int(fish) in IDS and seq != FORGED_SEQ and seq <= newest[int(fish)], p
-    return planning_times(run), sent[0], count
+    return planning_times(run), count
 
 
 def test_a_flood_of_hostile_payloads_is_counted_and_the_fleet_goes_on(tmp_path):
-    flooded, sent, count = run_fleet(tmp_path / "flood", FLOOD)
-    assert count == sent == FLOOD
+    flooded, count = run_fleet(tmp_path / "flood", FLOOD)
+    assert count == FLOOD
     figures = {"flood": FLOOD, "planning_p95_ms_flood": round(p95(flooded) * 1e3, 2), "plans_flood": len(flooded)}
     if LONG:
-        quiet, _, quiet_count = run_fleet(tmp_path / "quiet", 0)
+        quiet, quiet_count = run_fleet(tmp_path / "quiet", 0)
         assert quiet_count == 0
         figures.update(planning_p95_ms_quiet=round(p95(quiet) * 1e3, 2), plans_quiet=len(quiet))
     (tmp_path / "planning.json").write_text(json.dumps(figures))
