@@ -65,7 +65,7 @@ class Corpus:
 
 def main(argv: list[str] | None = None) -> int:
     """The flooder as a process of its own (so that the test's recorder does not slow it down): waits to
-    hear a pose of the fleet, publishes the corpus with blocking congestion control (none dropped on the
+    see a fish's liveliness token, publishes the corpus with blocking congestion control (none dropped on the
     way), prints ``flood sent N``, and keeps its session open until it is stopped (closing it at once
     would drop what is still queued)."""
     import argparse
@@ -90,10 +90,11 @@ def main(argv: list[str] | None = None) -> int:
     with zenoh.open(conf) as session:
         heard = threading.Event()
         # the callback only sets an event (zenoh-python: no blocking, no API calls in callbacks)
-        sub = session.declare_subscriber(f"shoal/{args.fleet}/fish/*/pose", lambda s: heard.set())
-        # a pose heard: the session with the companion is up and its subscriptions are known here
+        sub = session.liveliness().declare_subscriber(f"shoal/{args.fleet}/fish/*/alive", lambda s: heard.set(),
+                                                      history=True)
+        # a token seen: the session with the companion is up and its declarations are known here
         if not heard.wait(30.0):
-            print("flood: no pose of the fleet heard", flush=True)
+            print("flood: no fish of the fleet seen", flush=True)
             return 1
         sub.undeclare()
         print("flood: started", flush=True)

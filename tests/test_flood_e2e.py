@@ -14,23 +14,28 @@ is dropped on the way. The verdict:
   ``planned_round`` names a genuine plan of a fish of the fleet).
 
 With ``SHOAL_LONG=1`` the same scenario also runs without the flood, and the
-planning time's 95th percentile (the planner's ``elapsed_s`` in every plan
-computed) must stay within 2 x of it; on the default run it is only recorded
-(``planning.json`` next to the test), as the suite has no timed assertions.
+95th percentile of the planning times (from the companion's ``planned:`` log
+lines; with the flood, only those while it lasted: the fish find their
+positions late, `EKF_DELAY_S`, so that their first plans fall in it) must stay
+within 2 x of it; on the default run it is only recorded (``planning.json``
+next to the test), as the suite has no timed assertions.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import sys
+import time
 
 import numpy as np
 import pytest
-from e2e import FleetRun
+from e2e import FleetRun, chart_scenario_toml
 from flood import FORGED_SEQ
 from procs import ROOT
-from test_bus_loss_e2e import FISH
+from test_bus_loss_e2e import FISH, log_time
 
 from companion import bus
 
@@ -41,6 +46,10 @@ LONG = os.environ.get("SHOAL_LONG") == "1"
 FLOOD = 100_000 if LONG else 20_000
 KEY = bytes(range(32))
 IDS = [f for f, *_ in FISH]
+PLANNED = re.compile(r"fish \d+: planned: .*, ([0-9.]+) ms$")
+# the fish find their positions this long (sim s) after the emulator starts: well after the flood has
+# begun, so that their first plans are made during it
+EKF_DELAY_S = 30.0
 FLOOD_S = 600.0  # wall s the flooder may take: the companion takes each payload on its Zenoh thread
 
 
@@ -69,11 +78,11 @@ def rejected(run: FleetRun) -> int:
     return sum(latest.get("bus_rejected", {}).values())
 
 
-def planning_times(run: FleetRun) -> list[float]:
-    """``elapsed_s`` of every plan computed (a re-timed plan repeats its route's: counted once)."""
-    seen = {(p["fish"], p["planner"].get("elapsed_s")) for p in run.recorder.plans()
-            if p["status"] == "planned" and p["planner"].get("elapsed_s")}
-    return sorted(t for _, t in seen)
+def planning_times(out: str, since: float, until: float) -> list[float]:
+    """The planning time (s) of every route the companion computed between two wall times, from its
+    ``planned: ... 1.7 ms`` log lines."""
+    return sorted(float(m.group(1)) / 1e3 for ln in out.splitlines()
+                  if (m := PLANNED.search(ln)) and since <= log_time(ln) <= until)
 
 
 def p95(xs: list[float]) -> float:
@@ -83,17 +92,24 @@ def p95(xs: list[float]) -> float:
 def run_fleet(tmp_path, n_flood: int) -> tuple[list[float], int]:
     """One run; (planning times, payloads the companion counted as rejected)."""
     tmp_path.mkdir(exist_ok=True)
-    run = FleetRun(tmp_path, ROWS, COLS, np.zeros((ROWS, COLS), bool), FISH, accept=genuine)
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text(chart_scenario_toml(ROWS, COLS, [(f, s, h) for f, s, h, _ in FISH]).replace(
+        "ekf_origin_delay_s = 1.0", f"ekf_origin_delay_s = {EKF_DELAY_S}"))
+    run = FleetRun(tmp_path, ROWS, COLS, np.zeros((ROWS, COLS), bool), FISH, scenario=scenario, accept=genuine)
     with_fleet_key(run, tmp_path)
+    window = [-math.inf, math.inf]
     with run:
         if n_flood:
             flooder = run.procs.start("flooder", [sys.executable, str(ROOT / "tests" / "flood.py"), "--connect",
                                                   run.endpoints[0], "--fleet", run.fleet, "--key", KEY.hex(), "--fish",
                                                   *map(str, IDS), "--grid", str(ROWS), str(COLS), "-n", str(n_flood)],
                                       env={"PYTHONPATH": str(ROOT)})
+            flooder.wait_for("flood: started", 60.0)
+            window[0] = time.time()
         run.wait_all_reached(120.0)
         if n_flood:
             flooder.wait_for(f"flood sent {n_flood}", FLOOD_S)
+            window[1] = time.time()
             run.recorder.wait_until(lambda r: rejected(run) >= n_flood, 60.0, f"{n_flood} hostile payloads counted")
         count = rejected(run)
         run.assert_arrived_without_collisions()  # the companion exited 0 too
@@ -101,7 +117,9 @@ def run_fleet(tmp_path, n_flood: int) -> tuple[list[float], int]:
     for p in run.recorder.plans():
         for fish, seq in (p.get("planned_round") or {}).items():
             assert int(fish) in IDS and seq != FORGED_SEQ and seq <= newest[int(fish)], p
-    return planning_times(run), count
+    out = run.output()
+    (tmp_path / "companion.log").write_text(out)
+    return planning_times(out, *window), count
 
 
 def test_a_flood_of_hostile_payloads_is_counted_and_the_fleet_goes_on(tmp_path):
