@@ -50,7 +50,7 @@ PLANNED = re.compile(r"fish \d+: planned: .*, ([0-9.]+) ms$")
 # the fish find their positions this long (sim s) after the emulator starts: well after the flood has
 # begun, so that their first plans are made during it
 EKF_DELAY_S = 30.0
-FLOOD_S = 600.0  # wall s the flooder may take: the companion takes each payload on its Zenoh thread
+FLOOD_S = 600.0  # wall s the flood may take to be sent and taken in (a few hundred payloads a second)
 
 
 def with_fleet_key(run: FleetRun, tmp_path) -> None:
@@ -109,9 +109,14 @@ def run_fleet(tmp_path, n_flood: int) -> tuple[list[float], int]:
         run.wait_all_reached(120.0)
         if n_flood:
             flooder.wait_for(f"flood sent {n_flood}", FLOOD_S)
+            try:  # sent is queued on the way, not yet taken in: the companion takes each in its turn
+                run.recorder.wait_until(lambda r: rejected(run) >= n_flood, FLOOD_S,
+                                        f"{n_flood} hostile payloads counted")
+            finally:
+                (tmp_path / "companion.log").write_text(run.output())
             window[1] = time.time()
-            run.recorder.wait_until(lambda r: rejected(run) >= n_flood, 60.0, f"{n_flood} hostile payloads counted")
         count = rejected(run)
+        assert count == n_flood, (count, n_flood)
         run.assert_arrived_without_collisions()  # the companion exited 0 too
     newest = {f: p["seq"] for f, p in run.recorder.latest().items()}  # its first plan may have gone unheard
     for p in run.recorder.plans():
