@@ -87,3 +87,42 @@ def test_a_jump_is_ignored_until_it_comes_back_and_taken_when_it_stays():
     assert not check.update(position(2.0, -2.5, 6.5), 2.0, 1.0)
     assert not check.update(position(4.5, -2.5, 6.5), 4.5, 1.0)
     assert check.update(position(4.6, -2.5, 6.5), 4.6, 1.0)
+
+
+def test_a_fish_that_loses_the_bus_near_another_holds_and_replans_only_when_it_is_back(tmp_path):
+    from test_agent import Fish, kinds
+
+    from companion.agent import events as ev
+    from companion.agent.core import FishState
+
+    f = Fish(tmp_path)  # fish 1 along row 0 from t = 0
+    f.set_off()
+    f.fleet.update_plan(row_plan(2, 2, t0=1_000_000.0))  # fish 2 along row 2: within reach
+    assert f.run(f.handle(ev.BusCheck, {2: 100.0})) == []  # heard at mono 100 (t = 0)
+    f.t, f.rc = 3.0, (0.5, 2.9)
+    assert f.run(f.handle(ev.BusCheck, {2: 100.0})) == []  # 3.0 s: not more than bus_timeout_s
+    f.t, f.rc = 3.1, (0.5, 3.0)
+    done = f.run(f.handle(ev.BusCheck, {2: 100.0}))
+    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus"]
+    assert (done[1].plan.status, done[2].state) == ("holding", "bus_lost")
+    f.t = 10.0
+    assert kinds(f.run(f.handle(ev.ClockTick))) == []  # no replan while the bus is lost
+    done = f.run(f.handle(ev.BusCheck, {2: 109.9}))  # heard again
+    assert kinds(done) == ["PublishPlan", "PublishStatus"] and done[0].repeat
+    assert f.core.state == FishState.HOLDING
+    f.t = 12.4
+    assert kinds(f.run(f.handle(ev.ClockTick))) == []  # listening 2.5 s for the others' plans first
+    f.t = 12.6
+    assert kinds(f.run(f.handle(ev.ClockTick)))[:1] == ["PlanRoute"]
+
+
+def test_a_fish_that_loses_the_bus_with_nobody_within_reach_swims_on(tmp_path):
+    from test_agent import Fish
+
+    from companion.agent import events as ev
+
+    f = Fish(tmp_path)
+    f.set_off()
+    f.fleet.update_plan(row_plan(2, 5, t0=1_000_000.0))  # five rows away
+    f.t = 3.5
+    assert f.run(f.handle(ev.BusCheck, {2: 100.0})) == []
