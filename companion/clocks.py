@@ -4,9 +4,12 @@ Plans are timed on each vehicle's clock (SYSTEM_TIME: GPS time on a real
 vehicle), so a vehicle whose clock is off publishes plans that are wrong for
 everybody else by that much. Every pose a fish publishes carries its clock's
 time at sending; the receiver compares that stamp with its own fleet clock at
-arrival. Delivery takes time, so each sample ``stamp - arrival`` is below the
-true offset by that sample's delay: the estimate is the largest of the last
-`WINDOW` samples (the least delayed one).
+arrival. Each sample ``stamp - arrival`` is off the true offset by that
+sample's delivery delay and by how far each side's fleet clock, extrapolated
+from a SYSTEM_TIME a second old, has drifted (on a lossy, slow link, or while a
+clock's rate is still being estimated, each a few tenths of a second either
+way): the estimate is the median of the last `WINDOW` samples, and only a full
+window is trusted.
 
 Zenoh's sample timestamps are hybrid logical clocks on each process's system
 clock, not on the vehicle's: companions on one machine, or on machines synced
@@ -27,7 +30,7 @@ import statistics
 from collections import deque
 
 WINDOW = 10  # samples per fish (5 s of poses at 2 Hz)
-MIN_SAMPLES = 4  # before a fish's offset is trusted
+MIN_SAMPLES = WINDOW  # before a fish's offset is trusted
 # A clock off by more than this share of the safety margin (1 s of the default 3 s) is reported and
 # planned round with a widened margin; conflicts are checked at 0.6 of the margin
 # (`companion.fleet.CONFLICT_TOLERANCE`), so a smaller offset is inside what the fleet tolerates anyway.
@@ -38,8 +41,8 @@ class ClockOffsets:
     """Each other fish's clock offset to this fish's (theirs minus ours, seconds).
 
     >>> c = ClockOffsets()
-    >>> for k in range(5):
-    ...     c.add(2, stamp_s=100.0 + k + 2.0, arrival_s=100.0 + k + 0.05 * (k % 2))
+    >>> for k in range(10):
+    ...     c.add(2, stamp_s=100.0 + k + 2.0, arrival_s=100.0 + k + (0.5 if k == 3 else 0.0))
     >>> c.offset(2), c.offset(3)
     (2.0, None)
     """
@@ -53,7 +56,7 @@ class ClockOffsets:
 
     def offset(self, fish: int) -> float | None:
         s = self._samples.get(fish)
-        return max(s) if s is not None and len(s) >= MIN_SAMPLES else None
+        return statistics.median(s) if s is not None and len(s) >= MIN_SAMPLES else None
 
     def offsets(self) -> dict[int, float]:
         return {f: o for f in self._samples if (o := self.offset(f)) is not None}

@@ -65,9 +65,9 @@ def test_the_fleet_state_respects_where_a_fish_not_heard_may_hold_and_widens_the
 
 def test_the_majority_says_which_clock_is_off():
     seen_by_2 = ClockOffsets()  # fish 2's clock is 2 s ahead: the others look 2 s behind to it
-    for k in range(4):
+    for k in range(10):
         seen_by_2.add(1, stamp_s=10.0 + k - 2.0, arrival_s=10.0 + k)
-        seen_by_2.add(3, stamp_s=10.0 + k - 2.0, arrival_s=10.0 + k + (0.1 if k == 1 else 0.0))  # delivered late once
+        seen_by_2.add(3, stamp_s=10.0 + k - 2.0, arrival_s=10.0 + k + (0.4 if k in (1, 5) else 0.0))  # late twice
     assert seen_by_2.offsets() == {1: -2.0, 3: -2.0} and own_offset(seen_by_2.offsets()) == 2.0
 
 
