@@ -492,5 +492,5 @@ class ThinBus(Bus):
                 return Message("plan", fish, decode_plan(payload, self.fleet, fish, self.spec, self.fleet_key).payload())
             return Message("pose", fish, decode_pose(payload, self.fleet, fish))
         except PayloadError as exc:
-            self._reject(TOPICS[topic], f"{k}: {exc}")
+            self.reject(TOPICS[topic], f"{k}: {exc}")
             return None

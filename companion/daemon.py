@@ -18,12 +18,14 @@ import queue
 import signal
 import sys
 import threading
+import time
 
 import numpy as np
 
 from companion import bus as busmod
 from companion import compact
 from companion.agent.executor import FishAgent
+from companion.busloss import Heard
 from companion.config import ConfigError, FleetConfig, load_fleet
 from companion.fleet import FleetState
 from companion.planner import plan_path
@@ -42,6 +44,7 @@ class Companion:
         if priorities is None:
             priorities = {f.id: f.priority for f in cfg.fish}
         self.fleet_state = FleetState(priorities, cfg.companion.release_after_s)
+        self.fleet_ids = frozenset(priorities)
         self.session = None
         self.bus = None
         if use_bus:
@@ -55,7 +58,8 @@ class Companion:
             # every companion reads both forms; it writes the compact one where the fleet's config says
             self.bus = compact.ThinBus(self.session, cfg.fleet, cfg.grid, z.fleet_key,
                                        write=z.plan_encoding == "compact")
-        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus) for f in cfg.fish]
+        self.heard = Heard()  # the fish of other processes, by their samples (`companion.busloss`)
+        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard) for f in cfg.fish]
         self.local_ids = {f.id for f in cfg.fish}
         self._forwarded: dict[int, int] = {}  # local fish -> the seq of its plan last handed to its siblings
         self.stop = threading.Event()
@@ -65,7 +69,8 @@ class Companion:
                    for a in self.agents]
         if self.bus is not None:
             for plan in self.bus.query_plans():  # the fleet as it stands (also our own plans before a restart)
-                self.fleet_state.update_plan(busmod.Plan.from_payload(plan))
+                if self._foreign("plan", plan["fish"], plan) is None:
+                    self.fleet_state.update_plan(busmod.Plan.from_payload(plan))
             for a in self.agents:
                 self.bus.announce(a.fish.id)
             threads.append(threading.Thread(target=self._dispatch, name="bus", daemon=True))
@@ -90,7 +95,21 @@ class Companion:
                 continue
             self.handle(msg)
 
+    def _foreign(self, topic: str, fish: int, data: dict | None) -> str | None:
+        """Why a valid payload is not of this fleet: a fish id the config does not have, cells off the grid."""
+        if fish not in self.fleet_ids:
+            return f"fish {fish} is not in this fleet"
+        cells = data.get("cells", ()) if topic in ("plan", "obstacles") else ()
+        off = next((c for c in cells if not self.cfg.grid.contains(tuple(c))), None)
+        return None if off is None else f"fish {fish}: cell {off} is off the grid"
+
     def handle(self, msg: busmod.Message) -> None:
+        if msg.fish not in self.fleet_ids and msg.topic == "alive":
+            return  # a token of no fish of the fleet: nothing to count, nothing to do
+        why = None if msg.topic == "alive" else self._foreign(msg.topic, msg.fish, msg.data)
+        if why is not None:
+            self.bus.reject(msg.topic, why)
+            return
         if msg.topic == "alive":
             self.fleet_state.set_alive(msg.fish, msg.data["alive"])
             if msg.fish not in self.local_ids:
@@ -99,7 +118,13 @@ class Companion:
                     # its latest plan, which nothing repeats: it joined, or its link (or ours) came back
                     self.bus.ask_plan(msg.fish)
             return
+        now = time.monotonic()
+        if msg.fish not in self.local_ids:
+            self.heard.note(msg.fish, now)
         others = [a for a in self.agents if a.fish.id != msg.fish]
+        if msg.topic == "pose":  # a sample of its clock for every other fish here (`companion.clocks`)
+            for a in others:
+                a.events.put(("pose", (msg.data, now)))
         if msg.topic == "plan":
             plan = busmod.Plan.from_payload(msg.data)
             # a local fish's plan is already in the fleet state; its siblings still need to hear of it,

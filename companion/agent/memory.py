@@ -14,6 +14,7 @@ from enum import Enum
 
 from companion import bus
 from companion.agent import events as ev
+from companion.agent.glitch import PositionCheck
 from companion.agent.replan import ReplanScheduler
 from companion.config import FishConfig, FleetConfig
 from companion.fleet import commit_until
@@ -33,6 +34,7 @@ class FishState(str, Enum):
     HOLDING = "holding"
     REACHED = "reached"
     LOST = "lost"
+    BUS_LOST = "bus_lost"  # stopped: the bus is lost and another fish's last plan is within reach
 
 
 class FishLog(logging.LoggerAdapter):
@@ -75,6 +77,8 @@ class FishMemory:
         self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells
         self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
         self.plan_repeats = 0  # how often the latest plan was published again (`PLAN_REPEAT_S`)
+        self.clock: dict | None = None  # published in every status (`companion.agent.clockwatch`)
+        self.position_check = PositionCheck(self.spec, fish.speed_mps, self.log)
 
     @property
     def plan(self) -> bus.Plan | None:
@@ -106,7 +110,8 @@ class FishMemory:
     def status(self, view: ev.VehicleView) -> ev.PublishStatus:
         """On every state change, and every `STATUS_PERIOD_S` with fresh counters (the monitor shows them)."""
         self.last["status"] = view.mono_s
-        return ev.PublishStatus(self.state.value, self.detail, self.replans, self.sonar_rejected, self.sonar_skipped)
+        return ev.PublishStatus(self.state.value, self.detail, self.replans, self.sonar_rejected, self.sonar_skipped,
+                                self.clock)
 
     def publish(self, view: ev.VehicleView, plan: bus.Plan) -> ev.PublishPlan:
         self.last["plan"], self.plan_repeats = view.mono_s, 0
