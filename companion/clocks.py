@@ -67,12 +67,13 @@ class ClockOffsets:
 
 
 def own_offset(offsets: dict[int, float]) -> float | None:
-    """This fish's clock offset to the fleet's: minus the median of the others' offsets to it and its own 0.
+    """This fish's clock offset to the fleet's: minus the median of the others' offsets to it and its own 0;
+    None with fewer than two others (two clocks that disagree cannot say which one is off).
 
-    >>> own_offset({1: -2.0, 3: -2.0}), own_offset({2: 2.0, 3: 0.0}), own_offset({})
+    >>> own_offset({1: -2.0, 3: -2.0}), own_offset({2: 2.0, 3: 0.0}), own_offset({1: -2.0})
     (2.0, 0.0, None)
     """
-    if not offsets:
+    if len(offsets) < 2:
         return None
     return -statistics.median([0.0, *offsets.values()]) + 0.0
 

@@ -89,7 +89,7 @@ class Display:
         for name in COLUMNS:
             table.add_column(name, justify="left" if name in ("status", "link") else "right")
         for row in view.rows():
-            table.add_row(*row, style="red" if row[1] in ("lost", "holding") else None)
+            table.add_row(*row, style="red" if row[1] in ("lost", "holding", "bus_lost") else None)
         parts = [table] + ([Text(self.char_map(view))] if self.char_map else [])
         self.live.update(Group(*parts), refresh=True)
 
