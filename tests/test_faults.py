@@ -12,7 +12,7 @@ from companion.fleet import FleetState, first_conflict
 from companion.grid import GridSpec
 from companion.mavlink.vehicle_state import GlobalPosition
 
-SPEC = GridSpec(rows=10, cols=10, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
+GRID = GridSpec(rows=10, cols=10, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
 
 
 def row_plan(fish: int, row: int, t0: float = 0.0, seq: int = 1) -> bus.Plan:
@@ -37,7 +37,7 @@ def test_reach_is_by_cells_within_two_and_ignores_what_the_other_fish_has_left()
 
 
 def test_a_fish_not_heard_holds_its_plan_from_its_last_pose_up_to_where_it_can_have_got():
-    held = silent_hold(row_plan(2, 4), since_s=2.5, at=(4.5, 2.5), until_s=5.2, spec=SPEC)
+    held = silent_hold(row_plan(2, 4), since_s=2.5, at=(4.5, 2.5), until_s=5.2, spec=GRID)
     # occupied over [2.5, 5.2]: cells 2 (from t=2 to 3) to 5 (from t=5); and the cell it was in
     assert (held.status, sorted(held.cells), held.times) == ("holding", [(4, 2), (4, 3), (4, 4), (4, 5)], (2.5,) * 4)
     # held for good: a plan through (4, 3) at t = 60 runs into it; the plan it came from does not say so
@@ -50,7 +50,7 @@ def test_a_fish_not_heard_holds_its_plan_from_its_last_pose_up_to_where_it_can_h
 def test_the_fleet_state_respects_where_a_fish_not_heard_may_hold_and_widens_the_margin_round_a_bad_clock():
     fleet = FleetState({1: 1, 2: 2}, release_after_s=30.0)
     fleet.update_plan(row_plan(1, 4))
-    held = silent_hold(row_plan(1, 4), 0.0, None, 1.0, SPEC)
+    held = silent_hold(row_plan(1, 4), 0.0, None, 1.0, GRID)
     fleet.set_held(1, held)
     assert fleet.plans_to_respect(2, 0.0) == [row_plan(1, 4), held]
     fleet.set_held(1, None)
@@ -72,12 +72,12 @@ def test_the_majority_says_which_clock_is_off():
 
 
 def position(t_s: float, north_m: float, east_m: float) -> GlobalPosition:
-    lat, lon = SPEC.ne_to_latlon(north_m, east_m)
+    lat, lon = GRID.ne_to_latlon(north_m, east_m)
     return GlobalPosition(t_s, lat, lon, 2.0, 0.0, 90.0, 0.0, 0.8, 0.0)
 
 
 def test_a_jump_is_ignored_until_it_comes_back_and_taken_when_it_stays():
-    check = PositionCheck(SPEC, speed_mps=0.8, log=logging.getLogger("test"))
+    check = PositionCheck(GRID, speed_mps=0.8, log=logging.getLogger("test"))
     assert check.update(position(0.0, -5.5, 1.5), 0.0, 1.0)
     assert not check.update(position(0.25, -2.5, 5.5), 0.25, 1.0)  # 5 m in a quarter second
     assert check.suspect
