@@ -43,6 +43,7 @@ from the fleet's grid, as the sender did.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import hmac
 import logging
@@ -124,9 +125,7 @@ def retimed(plan: Plan, seq: int, stamp_s: float, lag_s: float, skip: int) -> Pl
     stamp, stops = quantize(stamp_s, [(p, arr + lag_s, dep + lag_s) for p, arr, dep in plan.stops])
     skipped = plan.skipped + skip
     cells, times = swept(stops, skipped)
-    return Plan(plan.fleet, plan.fish, seq, stamp, plan.status, plan.start, plan.goal, cells, times,
-                plan.waypoints, plan.length_m, plan.planner, plan.replans, plan.planned_round,
-                stops=stops, skipped=skipped)
+    return dataclasses.replace(plan, seq=seq, stamp=stamp, cells=cells, times=times, stops=stops, skipped=skipped)
 
 
 # --------------------------------------------------------------------------

@@ -122,18 +122,18 @@ class Companion:
         if msg.fish not in self.local_ids:
             self.heard.note(msg.fish, now)
         others = [a for a in self.agents if a.fish.id != msg.fish]
-        if msg.topic == "pose":  # a sample of its clock for every other fish here (`companion.clocks`)
-            for a in others:
+        if msg.topic == "pose":
+            for a in others:  # a sample of its clock for every other fish here (`companion.clocks`)
                 a.events.put(("pose", (msg.data, now)))
-        if msg.topic == "plan":
+            if msg.fish not in self.local_ids:
+                self.fleet_state.update_pose(msg.data)
+        elif msg.topic == "plan":
             plan = busmod.Plan.from_payload(msg.data)
             # a local fish's plan is already in the fleet state; its siblings still need to hear of it,
             # once (it comes back in both forms where the compact one is written)
             if self.fleet_state.update_plan(plan) or self._new_local(plan):
                 for a in others:
                     a.events.put(("plan", plan))
-        elif msg.topic == "pose" and msg.fish not in self.local_ids:
-            self.fleet_state.update_pose(msg.data)
         elif msg.topic == "obstacles" and (msg.data.get("cells") or msg.data.get("cleared")):
             for a in others:
                 a.events.put(("obstacles", msg.data))

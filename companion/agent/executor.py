@@ -177,18 +177,18 @@ class FishAgent:
         return ev.MissionStarted(self.view(), None, auto_set)
 
     def _download(self, a: ev.DownloadMission) -> ev.MissionDownloaded:
-        try:
-            items = self.link.download_mission(timeout_s=a.timeout_s)
-        except (LinkError, MissionDownloadError) as exc:
-            return ev.MissionDownloaded(self.view(), (), str(exc))
-        return ev.MissionDownloaded(self.view(), tuple(items), None)
+        return self._downloaded(ev.MissionDownloaded, self.link.download_mission, a.timeout_s)
 
     def _download_fence(self, a: ev.DownloadFence) -> ev.FenceDownloaded:
+        return self._downloaded(ev.FenceDownloaded, self.link.download_fence, a.timeout_s)
+
+    def _downloaded(self, outcome, download, timeout_s: float):
+        """``outcome`` (an event with items and an error) of one download from the vehicle."""
         try:
-            items = self.link.download_fence(timeout_s=a.timeout_s)
+            items = download(timeout_s=timeout_s)
         except (LinkError, MissionDownloadError) as exc:
-            return ev.FenceDownloaded(self.view(), (), str(exc))
-        return ev.FenceDownloaded(self.view(), tuple(items), None)
+            return outcome(self.view(), (), str(exc))
+        return outcome(self.view(), tuple(items), None)
 
     # ---- the fleet ---------------------------------------------------------
 
