@@ -54,7 +54,10 @@ def test_a_plan_crosses_two_linked_routers():
         # and a late joiner on the far side gets it from the sender's queryable, through both routers
         sender.announce(3)
         sender.publish("plan", plan.payload())
-        assert [Plan.from_payload(p) for p in receiver.query_plans(timeout_s=5.0)] == [plan]
+        replies, deadline = [], time.monotonic() + 20.0
+        while not replies and time.monotonic() < deadline:  # the queryable's route propagates like the subscriber's
+            replies = receiver.query_plans(timeout_s=2.0)
+        assert [Plan.from_payload(p) for p in replies] == [plan]
         receiver.close()
         sender.close()
 
