@@ -1,0 +1,98 @@
+"""Restarts under a running fleet: the Zenoh router, and the emulator (every vehicle at once).
+
+* Router restart: three companion processes, one fish each, are Zenoh
+  clients of one `shoal router`, which the test kills (SIGKILL) while the
+  fish cross and starts again on the same endpoint ``ROUTER_DOWN_S`` later.
+  The companions must not exit; they lose the bus (fish near another hold),
+  reconnect, replan when it is back, and all three arrive.
+* Emulator restart: the emulator is killed (SIGKILL) while the fish swim and
+  started again on the same ports; every vehicle comes back disarmed, with
+  no mission, at its scenario start. The companion (one process, all fish)
+  reconnects, finds each link back, replans from where each fish is, uploads,
+  arms and starts it.
+
+The verdict comes from the emulator's ``--summary`` (the restarted one: final
+cells == goals, 0 collisions), the collisions the killed one logged (its
+``--log`` is flushed every 0.5 wall s), and the margin-0 vertex/swap check of
+`e2e.independent_conflicts` over every plan the recorder heard.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from e2e import FleetRun
+from procs import free_port, launch
+
+pytestmark = pytest.mark.slow
+
+ROWS, COLS = 10, 30
+FISH = [  # (id, start, heading_deg, goal): the three routes cross in the middle
+    (1, (1, 0), 90.0, (8, 29)),
+    (2, (8, 0), 90.0, (1, 29)),
+    (3, (5, 0), 90.0, (5, 29)),
+]
+SPEEDUP = 2
+SWIM_BEFORE_S = 3.0  # wall s under way before the restart: a duration of the scenario, not a wait for an event
+ROUTER_DOWN_S = 5.0
+EMULATOR_DOWN_S = 5.0  # longer than the 3 s of silence after which a link is lost
+
+
+def kill(child) -> None:
+    """SIGKILL, as a crash or a power cut: no clean shutdown."""
+    os.killpg(child.popen.pid, signal.SIGKILL)
+    child.popen.wait(10)
+
+
+def collisions_logged(path) -> list[str]:
+    return [ln for ln in path.read_text().splitlines() if '"collision"' in ln] if path.exists() else []
+
+
+def test_a_router_restarted_mid_run_is_rejoined_and_every_fish_arrives(tmp_path):
+    router_at = f"tcp/127.0.0.1:{free_port()}"
+    chart = np.zeros((ROWS, COLS), bool)
+    with launch() as procs:
+        router = procs.router(router_at, name="router-1")
+        run = FleetRun(tmp_path, ROWS, COLS, chart, FISH, groups=[[1], [2], [3]], speedup=SPEEDUP,
+                       client_of=[router_at] * 3, recorder_at=router_at)
+        with run:
+            for fid, comp in enumerate(run.companions, 1):
+                comp.wait_for(f"fish {fid}: running (plan", 30.0)
+            time.sleep(SWIM_BEFORE_S)
+            kill(router)
+            time.sleep(ROUTER_DOWN_S)
+            procs.router(router_at, name="router-2")
+            for fid, comp in enumerate(run.companions, 1):
+                comp.wait_for(f"fish {fid}: bus back", 30.0)
+            run.wait_all_reached()
+            assert [c.running() for c in run.companions] == [True] * 3, run.output()[-3000:]
+            run.assert_arrived_without_collisions()
+
+
+def test_an_emulator_restarted_mid_run_has_every_fish_started_again_from_where_it_is(tmp_path):
+    chart = np.zeros((ROWS, COLS), bool)
+    run = FleetRun(tmp_path, ROWS, COLS, chart, FISH, speedup=SPEEDUP)
+    with run:
+        for fid in (1, 2, 3):
+            run.companions[0].wait_for(f"fish {fid}: running (plan", 30.0)
+        time.sleep(SWIM_BEFORE_S)
+        kill(run.sitl)
+        first_log = tmp_path / "truth.jsonl"
+        first_collisions = collisions_logged(first_log)
+        first_log.rename(tmp_path / "truth-first.jsonl")
+        time.sleep(EMULATOR_DOWN_S)
+        run.sitl = run.procs.emulator(run.scenario, speedup=run.speedup, base_port=run.base,
+                                      summary=run.summary_path, truth_log=first_log, name="sitl-2")
+        for fid in (1, 2, 3):
+            run.companions[0].wait_for(f"fish {fid}: replan: link back", 30.0)
+        run.wait_all_reached()
+        assert run.companions[0].running(), run.output()[-3000:]
+        run.assert_arrived_without_collisions()
+    assert first_collisions == []
+    out = run.output()
+    assert out.count("uploaded") >= 6, out[-3000:]  # every fish's mission again, on the new vehicles
