@@ -441,6 +441,15 @@ class WorldView:
                 delta[c] = min(0.0, CLEAR_AT - 0.1 - self.logodds[r, col])
         return self._apply(delta, ignore, now)
 
+    def water_at(self, cell: Cell, now: float = 0.0) -> Change:
+        """A fish of the fleet is in ``cell``: it is water, whatever echoes said. A fish's echo taken
+        before its first pose was heard (so not left out as a fish) would otherwise block the cell,
+        maybe another fish's goal, until beams happen to cross it again."""
+        r, c = cell
+        if not (0 <= r < self.spec.rows and 0 <= c < self.spec.cols) or not self._blocked[r, c]:
+            return Change()
+        return self._apply({cell: min(0.0, CLEAR_AT - 0.1 - self.logodds[r, c])}, (), now)
+
     def _apply(self, delta: dict[Cell, float], ignore, now: float) -> Change:
         change = Change()
         for cell, d in delta.items():

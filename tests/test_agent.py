@@ -198,6 +198,30 @@ def test_a_conflict_with_a_higher_priority_plan_is_replanned_before_it_happens(t
     assert kinds(done)[:1] == ["PlanRoute"] and done[0].respected == (crossing,)
 
 
+@pytest.mark.parametrize("upload_s, stops_first", [(0.05, False), (2.0, True)])
+def test_a_fish_whose_replan_would_take_a_cell_of_swimming_stops_first_and_publishes_where_it_waits(
+        tmp_path, upload_s, stops_first):
+    f = fish_2_after_fish_1(tmp_path)
+    f.core.mem.took["upload"] = upload_s  # the last upload's time; at 1.25 s a cell, 2 s is 1.6 cells
+    crossing = Plan("t", 1, 7, T0, "planned", (0, 4), (9, 4), tuple((r, 4) for r in range(10)),
+                    tuple(T0 + 1.25 * r for r in range(10)))
+    f.fleet.update_plan(crossing)
+    f.run(f.handle(ev.PlanHeard, crossing))
+    f.t, f.rc = 0.2, (2.5, 0.75)
+    done = f.core.handle(ev.ClockTick(f.view()))
+    if not stops_first:
+        assert kinds(done) == ["PlanRoute"] and f.core.state == FishState.RUNNING
+        return
+    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus", "PlanRoute"]
+    assert done[0].why.startswith("the last replan took 2.0 s (1.6 cells of swimming): stopping first")
+    held = done[1].plan
+    assert (held.status, held.start) == ("holding", (2, 0)) and (2, 0) in held.cells and (2, 1) in held.cells
+    assert f.core.state == FishState.HOLDING
+    rest = f.run(done)  # planned, uploaded, started again from where it stands
+    assert f.core.state == FishState.RUNNING and not f.core.mem.stopped
+    assert [a.plan.status for a in rest if isinstance(a, ev.PublishPlan)] == ["holding", "planned"]
+
+
 def test_the_fleet_check_finds_a_conflict_no_message_announced(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
     f.t = 0.5
@@ -458,3 +482,24 @@ def test_the_fence_is_read_again_when_the_vehicle_reports_another_mission(tmp_pa
     with caplog.at_level("WARNING", logger="shoal.companion"):
         assert f.run(f.handle(ev.FenceDownloaded, (), "fish 1: fence download failed: timeout")) == []
     assert "cannot download the vehicle's fence (fish 1: fence download failed: timeout)" in caplog.text
+
+
+def test_a_holding_fish_whose_goal_was_another_fishs_echo_replans_when_that_fish_is_seen_there(tmp_path):
+    # this fish's goal was reported blocked: another fish sat there before its pose was heard, and
+    # its echo was taken for a rock; the pose of a fish in that cell proves it is water
+    f = Fish(tmp_path)
+    f.set_off()
+    f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[0, 9]], "cleared": []}))
+    assert f.core.world.blocked[0, 9]
+    f.t = 1.0
+    done = f.run(f.handle(ev.ClockTick))
+    assert f.core.state == FishState.HOLDING, kinds(done)  # the goal is a blocked cell: no path
+    f.t = 5.0
+    assert f.handle(ev.PoseHeard, {"fish": 2, "row": 0, "col": 9, "stamp": T0 + 5.0}, 105.0) == []
+    assert not f.core.world.blocked[0, 9]
+    assert f.core.mem.replan.reason == "map changed"
+    f.t = 7.0
+    done = f.run(f.handle(ev.ClockTick))
+    published = [a.plan for a in done if isinstance(a, ev.PublishPlan)]
+    assert f.core.state == FishState.RUNNING, kinds(done)
+    assert [(p.status, p.cells[-1]) for p in published] == [("planned", (0, 9))]

@@ -281,3 +281,19 @@ def test_a_hit_outweighs_a_miss_from_another_beam_of_the_same_ping():
     world.integrate(both, FISH_N, FISH_E)
     assert world.logodds[2, 2] == pytest.approx(HIT)
     assert world.logodds[2, 1] == pytest.approx(MISS) and world.logodds[2, 3] == pytest.approx(MISS)
+
+
+def test_a_cell_a_fish_is_in_is_water_but_the_chart_stays():
+    from companion.grid import GridSpec
+    from companion.world import WorldView
+
+    chart = np.zeros((5, 5), bool)
+    chart[0, 0] = True
+    w = WorldView(GridSpec(5, 5, 1.0, 33.0, -118.0), chart)
+    w.add_reported([(2, 3)], now=1.0)
+    w.add_reported([(2, 3)], now=2.0)  # seen twice: well above the threshold
+    assert w.water_at((2, 3), now=3.0) == Change(cleared={(2, 3)}) and not w.blocked[2, 3]
+    assert w.water_at((2, 3), now=4.0) == Change()  # already water
+    assert w.water_at((0, 0), now=4.0) == Change() and w.blocked[0, 0]  # a charted rock is not evidence
+    assert w.water_at((7, 7), now=4.0) == Change()  # off the grid: ignored
+    assert w.add_reported([(2, 3)], now=5.0).blocked == {(2, 3)}  # one new sighting blocks it again

@@ -85,7 +85,7 @@ class FishCore:
             ev.Planned: v.on_planned, ev.Uploaded: v.on_uploaded, ev.MissionStarted: self._on_started,
             ev.Stopped: v.on_stopped, ev.FenceDownloaded: self.geofence.on_downloaded,
             ev.ConnectWaiting: self.diagnostics.on_connect_waiting,
-            ev.BusCheck: self.buswatch.on_bus_check, ev.PoseHeard: self.clockwatch.on_pose_heard,
+            ev.BusCheck: self.buswatch.on_bus_check, ev.PoseHeard: self._on_pose_heard,
         }
 
     @property
@@ -121,6 +121,9 @@ class FishCore:
         if st.armed and st.custom_mode == MODE_AUTO:
             return fence + [ev.DownloadMission(RESUME_DOWNLOAD_S)]
         return fence + self._wait_to_start(e.view)
+
+    def _on_pose_heard(self, e: ev.PoseHeard) -> list:
+        return self.hazards.on_pose_heard(e) + self.clockwatch.on_pose_heard(e)
 
     def _on_started(self, e: ev.MissionStarted) -> list:
         if e.auto_set:

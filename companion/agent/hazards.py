@@ -92,6 +92,13 @@ class Hazards:
                                      cleared=report.get("cleared", ()))
         return self.on_map_change(e.view, ch, source=f"fish {report['fish']}") if ch else []
 
+    def on_pose_heard(self, e: ev.PoseHeard) -> list:
+        """Where another fish is, there is no obstacle (`WorldView.water_at`)."""
+        if e.view.fleet_s is None:
+            return []
+        ch = self.world.water_at((e.pose["row"], e.pose["col"]), now=e.view.fleet_s)
+        return self.on_map_change(e.view, ch, source=f"fish {e.pose['fish']} is there") if ch else []
+
     def on_map_change(self, view: ev.VehicleView, change: Change, source: str) -> list:
         """Replan for new obstacles near the path; stop first for one close ahead."""
         if change.blocked:

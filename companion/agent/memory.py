@@ -77,6 +77,7 @@ class FishMemory:
         self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells
         self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
         self.plan_repeats = 0  # how often the latest plan was published again (`PLAN_REPEAT_S`)
+        self.took = {"plan": 0.0, "upload": 0.0}  # wall seconds the latest planning and upload took
         self.clock: dict | None = None  # published in every status (`companion.agent.clockwatch`)
         self.position_check = PositionCheck(self.spec, fish.speed_mps, self.log)
 

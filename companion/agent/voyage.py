@@ -28,6 +28,14 @@ from companion.track import TRACK_HALFWIDTH_CELLS, hold_times, stops, timed_trac
 from companion.world import WorldView
 
 
+# A running fish that would swim more than this many cells (at its speed, on the fleet clock) in the
+# time its latest planning and upload took stops first (POSHOLD) and plans from where it stands: on a
+# slow link (10 % loss, 100 ms latency: 8 to 10 s for 30 items) it would otherwise swim on for metres
+# along a plan the replan was made to leave, then turn back at speed, swinging wide, to the new
+# mission's first waypoint. On a quiet link (tens of milliseconds) nothing changes.
+SLOW_REPLAN_CELLS = 1.0
+
+
 @dataclasses.dataclass(frozen=True)
 class Pending:
     """A plan on its way to the vehicle: uploaded, then started."""
@@ -57,9 +65,20 @@ class Voyage:
         if not self.mem.spec.contains(start):
             self.mem.log.error("fish is off the grid at %s: cannot plan", list(start))
             return self._hold(view, start, "cannot plan")
+        actions = self._stop_if_slow(view)
         respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.commit_until(view.fleet_s))
         self.mem.planned_round = {str(p.fish): p.seq for p in respected}
-        return [ev.PlanRoute(start, self.mem.goal, view.fleet_s, tuple(respected))]
+        return actions + [ev.PlanRoute(start, self.mem.goal, view.fleet_s, tuple(respected))]
+
+    def _stop_if_slow(self, view: ev.VehicleView) -> list:
+        """Stop first when the replan would take long enough to swim `SLOW_REPLAN_CELLS`; the held
+        cells are published, so the fleet plans round where the fish really waits."""
+        took = self.mem.took["plan"] + self.mem.took["upload"]
+        swum = took * view.clock_rate / self.mem.sec_per_cell
+        if self.mem.state != FishState.RUNNING or self.mem.stopped or swum <= SLOW_REPLAN_CELLS:
+            return []
+        return self.stop_and_hold(view, f"the last replan took {took:.1f} s ({swum:.1f} cells of swimming): "
+                                        "stopping first", FishState.HOLDING)
 
     def on_planned(self, e: ev.Planned) -> list:
         result = e.result
@@ -68,6 +87,7 @@ class Voyage:
         self.mem.round_moving = e.round_moving
         if not result.ok:
             return self._hold(e.view, e.start, "no path to goal")
+        self.mem.took["plan"] = result.elapsed_s
         self.mem.log.info("planned: %s cells, length %.2f cells, smoothed %.2f, %d waypoints, %.1f ms",
                       len(result.cells), result.length, result.smoothed_length,
                       len(result.waypoints), result.elapsed_s * 1e3)
@@ -108,6 +128,7 @@ class Voyage:
 
     def on_uploaded(self, e: ev.Uploaded) -> list:
         up, pending = e.outcome, self.pending
+        self.mem.took["upload"] = up.elapsed_s
         if not up.ok:
             self.mem.log.error("upload of %d items failed: %s after %.0f ms", len(pending.items), up.error,
                            up.elapsed_s * 1e3)
