@@ -16,8 +16,9 @@ Inside the companion a plan is a `Plan` value; `Plan.payload` and
 `Plan.from_payload` are its only conversions to and from the wire.
 
 Zenoh callbacks run on Zenoh's threads and must not block or call the API
-(zenoh-python docs), so the bus only parses and enqueues there; the daemon
-drains `Bus.inbox` on its own thread.
+(zenoh-python docs), so the bus only parses and enqueues there (pausing only
+to give way to planning in a flood, `companion.pacing`); the daemon drains
+`Bus.inbox` on its own thread.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from typing import NamedTuple
 import zenoh
 
 from companion.grid import Cell, GridSpec, path_length
+from companion.pacing import Pacer
 from companion.signing import sign, verify
 from companion.track import Stop, timed_track
 
@@ -298,10 +300,8 @@ def validate_obstacles(d: dict) -> dict:
 def validate_pose(d: dict) -> dict:
     """Check the position fields of a ``shoal.pose/1`` dict (readers use row/col and lat/lon)."""
     s = SCHEMA_POSE
-    for name in ("row", "col"):
-        _need(d, name, int, s)
-    for name in ("lat", "lon"):
-        _need(d, name, (int, float), s)
+    for name, kinds in (("row", int), ("col", int), ("lat", (int, float)), ("lon", (int, float))):
+        _need(d, name, kinds, s)
     if not (-90.0 <= d["lat"] <= 90.0 and -180.0 <= d["lon"] <= 180.0):
         raise PayloadError(f"{s}: lat/lon {d['lat']}/{d['lon']} off the globe")
     return d
@@ -370,6 +370,7 @@ class Bus:
         self.fleet = fleet
         self.fleet_key = fleet_key
         self.inbox: queue.Queue[Message] = queue.Queue()
+        self.pacer = Pacer()  # the companion's, shared with its fish, where it plans (`companion.pacing`)
         self.rejected: dict[str, int] = {}
         self._lock = threading.Lock()
         self._latest: dict[tuple[int, str], tuple[bytes, str]] = {}  # (fish, topic) -> payload, encoding
@@ -393,8 +394,8 @@ class Bus:
                 k, lambda q, k=k, f=fish, t=topic: self._on_query(q, k, (f, t)))
 
     def withdraw(self, fish: int) -> None:
-        token = self._tokens.pop(fish, None)
-        for obj in [token] + [self._queryables.pop(k) for k in list(self._queryables) if k[0] == fish]:
+        for obj in [self._tokens.pop(fish, None)] + [self._queryables.pop(k) for k in list(self._queryables)
+                                                      if k[0] == fish]:
             if obj is not None:
                 obj.undeclare()
 
@@ -435,7 +436,7 @@ class Bus:
         for topic in self.queried:
             self.session.get(key(self.fleet, fish, topic), self._on_reply, timeout=timeout_s)
 
-    # ---- incoming (Zenoh threads: parse and enqueue only) -------------------
+    # ---- incoming (Zenoh threads: parse, enqueue, give way to planning) ------
 
     def _on_query(self, query, k: str, latest: tuple[int, str]) -> None:
         with self._lock:
@@ -448,17 +449,16 @@ class Bus:
             self._on_sample(reply.ok)
 
     def _on_sample(self, sample) -> None:
-        msg = None if sample.kind != zenoh.SampleKind.PUT else self._parse(str(sample.key_expr),
-                                                                           sample.payload.to_bytes())
-        if msg is not None:
-            self.inbox.put(msg)
+        with self.pacer.reading():  # gives way to planning (`companion.pacing`)
+            msg = None if sample.kind != zenoh.SampleKind.PUT else self._parse(str(sample.key_expr),
+                                                                               sample.payload.to_bytes())
+            if msg is not None:
+                self.inbox.put(msg)
 
     def _on_alive(self, sample) -> None:
         parsed = parse_key(str(sample.key_expr))
-        if parsed is None:
-            return
-        alive = sample.kind == zenoh.SampleKind.PUT
-        self.inbox.put(Message("alive", parsed[1], {"alive": alive}))
+        if parsed is not None:
+            self.inbox.put(Message("alive", parsed[1], {"alive": sample.kind == zenoh.SampleKind.PUT}))
 
     def _parse(self, k: str, payload: bytes) -> Message | None:
         parsed = parse_key(k)
@@ -473,9 +473,8 @@ class Bus:
                 raise PayloadError(f"fish {d['fish']} published on the key of fish {fish}")
             if topic in VALIDATORS:
                 VALIDATORS[topic](d)
-            if topic == "plan":
-                if self.fleet_key and not verify(d, self.fleet_key):
-                    raise PayloadError("plan has no valid HMAC tag for the fleet key")
+            if topic == "plan" and self.fleet_key and not verify(d, self.fleet_key):
+                raise PayloadError("plan has no valid HMAC tag for the fleet key")
         except PayloadError as exc:
             self.reject(topic, f"{k}: {exc}")
             return None

@@ -28,6 +28,7 @@ from companion.agent.executor import FishAgent
 from companion.busloss import Heard
 from companion.config import ConfigError, FleetConfig, load_fleet
 from companion.fleet import FleetState
+from companion.pacing import Pacer
 from companion.planner import plan_path
 
 log = logging.getLogger("shoal.companion")
@@ -47,6 +48,7 @@ class Companion:
         self.fleet_ids = frozenset(priorities)
         self.session = None
         self.bus = None
+        self.pacer = Pacer()  # the bus reader gives way to the fish's planning (`companion.pacing`)
         if use_bus:
             import zenoh
 
@@ -58,8 +60,10 @@ class Companion:
             # every companion reads both forms; it writes the compact one where the fleet's config says
             self.bus = compact.ThinBus(self.session, cfg.fleet, cfg.grid, z.fleet_key,
                                        write=z.plan_encoding == "compact")
+            self.bus.pacer = self.pacer
         self.heard = Heard()  # the fish of other processes, by their samples (`companion.busloss`)
-        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard) for f in cfg.fish]
+        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard, self.pacer)
+                       for f in cfg.fish]
         self.local_ids = {f.id for f in cfg.fish}
         self._forwarded: dict[int, int] = {}  # local fish -> the seq of its plan last handed to its siblings
         self.stop = threading.Event()

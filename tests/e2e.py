@@ -195,6 +195,10 @@ class Recorder:
                 out[p["fish"]] = p
         return out
 
+    def drain(self, timeout_s: float = 5.0) -> None:
+        """Take in every sample that has arrived so far."""
+        self.wait_until(lambda r: r._q.empty(), timeout_s, "the samples so far taken in")
+
     def wait_until(self, done, timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -315,12 +319,15 @@ class FleetRun:
         assert self.sitl.stop() == 0, self.sitl.output()
         return json.loads(self.summary_path.read_text())
 
-    def assert_arrived_without_collisions(self) -> None:
+    def assert_arrived_without_collisions(self, plans: list[dict] | None = None) -> None:
+        """Ground truth: 0 collisions, every fish at its goal; no planned conflict between ``plans``
+        (default: every plan the recorder heard)."""
         truth = self.ground_truth()
         finals = {int(f): tuple(s["final_cell"]) for f, s in truth["fish"].items()}
         events = [ln for ln in (self.tmp / "truth.jsonl").read_text().splitlines() if '"collision"' in ln]
         assert (truth["collisions"], finals) == (0, self.goals), (truth, events)
-        assert independent_conflicts(self.recorder.plans()) == []
+        conflicts = independent_conflicts(self.recorder.plans() if plans is None else plans)
+        assert conflicts == [], conflicts
 
     def shared_cells(self) -> set[tuple[int, int]]:
         """Cells that the plans of two or more fish pass: the check above had something to separate."""

@@ -222,6 +222,17 @@ def test_a_fish_whose_replan_would_take_a_cell_of_swimming_stops_first_and_publi
     assert [a.plan.status for a in rest if isinstance(a, ev.PublishPlan)] == ["holding", "planned"]
 
 
+def test_a_fish_that_stops_farther_on_than_the_cells_it_held_holds_where_it_really_stopped(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.t, f.rc = 0.2, (2.5, 0.5)
+    stop, held = f.core.voyage.stop_and_hold(f.view(), "the bus is lost", FishState.BUS_LOST)[:2]
+    assert held.plan.cells == ((2, 0),)
+    f.rc = (2.5, 2.5)  # the mode change took a second on a slow link: it stopped two cells on
+    done = f.core.handle(ev.Stopped(f.view(), stop, None))
+    assert [(a.plan.status, a.plan.cells, a.plan.seq > held.plan.seq) for a in done] == [("holding", ((2, 2),), True)]
+    assert f.core.handle(ev.Stopped(f.view(), stop, None)) == []  # where it holds now: nothing more
+
+
 def test_the_fleet_check_finds_a_conflict_no_message_announced(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
     f.t = 0.5

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 import pytest
-from e2e import FleetRun
+from e2e import FleetRun, independent_conflicts
 from procs import free_port, launch
 
 pytestmark = pytest.mark.slow
@@ -40,7 +40,7 @@ FISH = [  # (id, start, heading_deg, goal): the three routes cross in the middle
 SPEEDUP = 2
 SWIM_BEFORE_S = 3.0  # wall s under way before the restart: a duration of the scenario, not a wait for an event
 ROUTER_DOWN_S = 5.0
-EMULATOR_DOWN_S = 5.0  # longer than the 3 s of silence after which a link is lost
+EMULATOR_DOWN_S = 2.0  # after every link is lost (3 s of silence)
 
 
 def kill(child) -> None:
@@ -82,6 +82,10 @@ def test_an_emulator_restarted_mid_run_has_every_fish_started_again_from_where_i
             run.companions[0].wait_for(f"fish {fid}: running (plan", 30.0)
         time.sleep(SWIM_BEFORE_S)
         kill(run.sitl)
+        for fid in (1, 2, 3):  # until then a fish may still re-time its plan, on the old clock
+            run.companions[0].wait_for(f"fish {fid}: lost (link lost", 10.0)
+        run.recorder.drain()
+        before = {f: p["seq"] for f, p in run.recorder.latest().items()}
         first_log = tmp_path / "truth.jsonl"
         first_collisions = collisions_logged(first_log)
         first_log.rename(tmp_path / "truth-first.jsonl")
@@ -92,7 +96,12 @@ def test_an_emulator_restarted_mid_run_has_every_fish_started_again_from_where_i
             run.companions[0].wait_for(f"fish {fid}: replan: link back", 30.0)
         run.wait_all_reached()
         assert run.companions[0].running(), run.output()[-3000:]
-        run.assert_arrived_without_collisions()
+        # the plans made before the restart are on the killed emulator's clock, which at a speedup ran
+        # ahead of the new one's (a real vehicle's UNIX time does not jump back): the plans before and
+        # those after are each checked among themselves
+        plans = run.recorder.plans()
+        run.assert_arrived_without_collisions([p for p in plans if p["seq"] > before[p["fish"]]])
+    assert independent_conflicts([p for p in plans if p["seq"] <= before[p["fish"]]]) == []
     assert first_collisions == []
     out = run.output()
     assert out.count("uploaded") >= 6, out[-3000:]  # every fish's mission again, on the new vehicles

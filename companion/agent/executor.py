@@ -27,6 +27,7 @@ from companion.fleet import FleetState
 from companion.mavlink import MODE_AUTO, MODE_POSHOLD
 from companion.mavlink.link import LinkError, VehicleLink
 from companion.mavlink.mission import MissionDownloadError
+from companion.pacing import Pacer
 
 log = logging.getLogger("shoal.companion")
 
@@ -39,9 +40,11 @@ class FishAgent:
     """Everything the companion does for one fish: the link, and its core's decisions carried out."""
 
     def __init__(self, cfg: FleetConfig, fish: FishConfig, chart: np.ndarray | None,
-                 fleet: FleetState, bus: busmod.Bus | None, heard: Heard | None = None):
-        """``heard``: when the fish of other processes were last heard (the daemon's dispatcher notes them)."""
+                 fleet: FleetState, bus: busmod.Bus | None, heard: Heard | None = None, pacer: Pacer | None = None):
+        """``heard``: when the fish of other processes were last heard (the daemon's dispatcher notes them);
+        ``pacer``: what the bus reader gives way to planning through (`companion.pacing`)."""
         self.cfg, self.fish, self.fleet, self.bus = cfg, fish, fleet, bus
+        self.pacer = pacer if pacer is not None else Pacer()
         self.heard = heard if heard is not None else Heard()
         self.log = FishLog(log, {"fish": fish.id})
         self.core = FishCore(cfg, fish, chart, fleet, seq=int(time.time() * 1000))
@@ -151,8 +154,9 @@ class FishAgent:
 
     def _plan(self, a: ev.PlanRoute) -> ev.Planned:
         core = self.core
-        routing = plan_route(core.world, a.start, a.goal, a.t0, a.respected, self.cfg.planner.kwargs(),
-                             core.mem.sec_per_cell, self.cfg.companion.safety_margin_s, log=self.log)
+        with self.pacer.planning():
+            routing = plan_route(core.world, a.start, a.goal, a.t0, a.respected, self.cfg.planner.kwargs(),
+                                 core.mem.sec_per_cell, self.cfg.companion.safety_margin_s, log=self.log)
         return ev.Planned(self.view(), a.start, routing.result, routing.round_moving)
 
     def _upload(self, a: ev.Upload) -> ev.Uploaded:

@@ -180,7 +180,14 @@ class Voyage:
         if observe_s is not None:
             self.mem.observe_until = e.view.fleet_s + observe_s
             self.mem.log.warning("stopped: %s; watching %.1f s before the replan", why, observe_s)
-        return []
+        plan = self.mem.plan
+        if plan is None or plan.moving or cells_near(self.mem.position(e.view), TRACK_HALFWIDTH_CELLS) <= set(plan.cells):
+            return []
+        # the cells held were where the fish was when it decided to stop; on a slow link the mode
+        # change takes a second or more, and the fish stops farther on: hold where it really is
+        here = self.mem.cell(e.view)
+        self.mem.log.info("stopped past the cells it held: holding at %s", list(here))
+        return self._still(e.view, plan.status, here)
 
     def resume(self, view: ev.VehicleView, items: list[MissionItem]) -> list:
         """After a companion restart: adopt the mission the vehicle is swimming, if it still leads to the goal.

@@ -53,7 +53,8 @@ class Reservations:
     max_waits: int = 200
 
     def csr(self, shape: tuple[int, int]):
-        """(ptr, lo, hi) arrays: the intervals of flat cell i are lo[ptr[i]:ptr[i+1]]."""
+        """(ptr, lo, hi) arrays: the intervals of flat cell i start at lo[ptr[i]:ptr[i+1]], in order, and
+        hi[k] is the latest end among the cell's intervals up to k (what `aco.interval_free` searches)."""
         rows, cols = shape
         n = rows * cols
         keep = [(r * cols + c, lo, hi) for (r, c), lo, hi in self.intervals if 0 <= r < rows and 0 <= c < cols]
@@ -64,6 +65,7 @@ class Reservations:
         np.cumsum(ptr, out=ptr)
         lo = np.array([k[1] for k in keep], dtype=np.float64)
         hi = np.array([k[2] for k in keep], dtype=np.float64)
+        aco.running_max(ptr, hi)
         return ptr, lo, hi
 
 

@@ -52,11 +52,30 @@ SQRT2 = math.sqrt(2.0)
 
 @njit(cache=True, nogil=True)
 def interval_free(res_ptr, res_lo, res_hi, cell, t_a, t_b):
-    """Whether no reservation of ``cell`` overlaps [t_a, t_b] (CSR lists of intervals per cell)."""
-    for i in range(res_ptr[cell], res_ptr[cell + 1]):
-        if res_lo[i] <= t_b and res_hi[i] >= t_a:
-            return False
-    return True
+    """Whether no reservation of ``cell`` overlaps [t_a, t_b] (`Reservations.csr`).
+
+    A cell's intervals are sorted by start, and ``res_hi[i]`` is the latest end
+    of the cell's intervals up to i. An interval overlaps iff it starts by t_b
+    and ends from t_a on, so with j the last one starting by t_b (a binary
+    search) some overlaps iff ``res_hi[j] >= t_a``: O(log n) in the intervals
+    of the cell, which in the middle of a crossing fleet are dozens.
+    """
+    lo, hi = res_ptr[cell], res_ptr[cell + 1]
+    while lo < hi:  # the first interval starting after t_b
+        mid = (lo + hi) // 2
+        if res_lo[mid] <= t_b:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo == res_ptr[cell] or res_hi[lo - 1] < t_a
+
+
+@njit(cache=True, nogil=True)
+def running_max(ptr, hi):
+    """In place: ``hi[k]`` becomes the latest end of its cell's intervals up to k."""
+    for cell in range(ptr.shape[0] - 1):
+        for i in range(ptr[cell] + 1, ptr[cell + 1]):
+            hi[i] = max(hi[i], hi[i - 1])
 
 
 @njit(cache=True, nogil=True)
