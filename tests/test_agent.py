@@ -217,9 +217,26 @@ def test_a_fish_whose_replan_would_take_a_cell_of_swimming_stops_first_and_publi
     held = done[1].plan
     assert (held.status, held.start) == ("holding", (2, 0)) and (2, 0) in held.cells and (2, 1) in held.cells
     assert f.core.state == FishState.HOLDING
+    # fish 1 changed its mind meanwhile (the A* planner of this test does not plan round plans)
+    f.fleet.update_plan(Plan("t", 1, 8, T0, "reached", (0, 9), (0, 9), ((0, 9),), (T0,)))
     rest = f.run(done)  # planned, uploaded, started again from where it stands
     assert f.core.state == FishState.RUNNING and not f.core.mem.stopped
     assert [a.plan.status for a in rest if isinstance(a, ev.PublishPlan)] == ["holding", "planned"]
+
+
+def test_a_fish_that_stopped_on_the_new_way_during_the_upload_keeps_the_fish_from_starting(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.t = 0.2
+    f.core.mem.replan.request("test", f.view().mono_s, delay_s=0.0)
+    route = f.core.handle(ev.ClockTick(f.view()))[-1]
+    (upload,) = f.core.handle(f.outcome(route))
+    # fish 1 stops right on the new way while the upload runs
+    f.fleet.update_plan(Plan("t", 1, 9, T0, "holding", (2, 2), (0, 9), ((2, 2),), (T0,)))
+    f.t = 2.0
+    done = f.core.handle(f.outcome(upload))
+    assert kinds(done) == ["Stop"] and done[0].why.startswith("after the upload, the first leg runs into vertex "
+                                                              "conflict with fish 1 at [2, 2]")
+    assert f.core.mem.replan.reason.startswith("after the upload") and f.core.mem.replan.urgent_at == -math.inf
 
 
 def test_a_fish_that_stops_farther_on_than_the_cells_it_held_holds_where_it_really_stopped(tmp_path):

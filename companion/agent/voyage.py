@@ -111,11 +111,12 @@ class Voyage:
         self.pending = Pending(result, waypoints, via_start, tuple(items))
         return [ev.Upload(tuple(items))]
 
-    def _first_leg_conflict(self, view: ev.VehicleView, result: PlanResult, origin: Point):
-        """The conflict, if any, of the line from ``origin`` to the second waypoint with the plans this
-        fish respects (the planner kept clear the line from the start cell's centre)."""
+    def _first_leg_conflict(self, view: ev.VehicleView, result: PlanResult, origin: Point, via_start: bool = False):
+        """The conflict, if any, of the way from ``origin`` to the second waypoint (through the first one's
+        centre with ``via_start``) with the plans this fish respects now (the planner kept clear the
+        line from the start cell's centre, round the plans it was given)."""
         first, last = waypoint_times(result.cells, result.times, result.waypoints, view.fleet_s, self.mem.sec_per_cell)
-        cells, times = timed_track(stops(result.waypoints, first, last, origin))
+        cells, times = timed_track(stops(result.waypoints, first, last, origin, via_start))
         mine = bus.Plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, bus.MOVING, cells[0], self.mem.goal,
                         tuple(cells), tuple(times))
         arrive = first[result.waypoints[1]]
@@ -141,6 +142,13 @@ class Voyage:
             # (on a loaded machine at a high speedup fish set off seconds after planning)
             self.mem.replan.request("moved during the upload", e.view.mono_s, urgent_at=-math.inf, delay_s=0.0)
             return [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
+        c = self._first_leg_conflict(e.view, pending.result, self.mem.position(e.view), pending.via_start)
+        if c is not None:
+            # the fleet changed during a slow upload (a fish stopped on the new way, a new plan crosses
+            # it): starting would take this fish into it before the next check could stop it
+            self.mem.replan.request(f"after the upload, the first leg runs into {c}", e.view.mono_s,
+                                    urgent_at=-math.inf, delay_s=0.0)
+            return [] if self.mem.stopped else [ev.Stop(f"after the upload, the first leg runs into {c}", 0.0)]
         st = e.view.state
         return [ev.StartMission(arm=self.cfg.companion.arm and not st.armed,
                                 set_auto=st.custom_mode != MODE_AUTO or self.mem.stopped,
