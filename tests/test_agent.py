@@ -147,18 +147,19 @@ def test_an_obstacle_close_ahead_stops_the_fish_which_watches_before_it_replans(
     assert f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[0, 3]], "cleared": []})) == []
     assert (f.core.mem.replan.reason, f.core.mem.replan.due) == ("obstacle at [0, 2] near the path", 101.1)  # next to the track close ahead
     # 1.2 cells ahead: a stop first, and the replan brought forward
-    assert f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[0, 2]], "cleared": []})) == [
-        ev.Stop("obstacle at [0, 2] close ahead", 1.5)]
+    stop, held, status = f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[0, 2]], "cleared": []}))
+    assert stop == ev.Stop("obstacle at [0, 2] close ahead", 1.5)
+    # it publishes where it stands: a moving plan re-timed on while it waits would let others plan
+    # into its cell
+    assert (held.plan.status, held.plan.cells, held.plan.stamp) == ("holding", ((0, 0), (0, 1)), T0 + 1.0)
+    assert f.core.state == FishState.HOLDING and status.detail == "stopped: obstacle at [0, 2] close ahead"
     assert f.core.mem.replan.due == 101.0
     assert f.core.mem.stopped and f.core.mem.observe_until == T0 + 2.5
     f.t = 2.0
-    # still watching (1.5 s from the stop): no replan, only its plan re-timed, as it stands still
-    (retimed,) = f.run(f.handle(ev.ClockTick))
-    assert isinstance(retimed, ev.PublishPlan) and retimed.plan.seq == 102 and retimed.plan.stamp == T0 + 2.0
+    assert f.run(f.handle(ev.ClockTick)) == []  # still watching (1.5 s from the stop): no replan
     f.t = 2.6
     done = f.run(f.handle(ev.ClockTick))
-    assert kinds(done) == ["PublishPlan", "PlanRoute", "Upload", "StartMission", "PublishPlan", "PublishStatus"]
-    done = done[1:]  # re-timed again first; then the replan
+    assert kinds(done) == ["PlanRoute", "Upload", "StartMission", "PublishPlan", "PublishStatus"]
     assert done[0].start == (0, 1) and done[2].set_auto  # AUTO again after the stop
     assert done[3].plan.start == (0, 1) and not f.core.mem.stopped
     assert not {(0, 2), (0, 3)} & {(w.row, w.col) for w in done[3].plan.waypoints}
@@ -275,7 +276,9 @@ def test_a_fish_that_stopped_right_ahead_stops_this_one_at_once(tmp_path):
     f.fleet.update_plan(stuck)
     done = f.run(f.handle(ev.PlanHeard, stuck))
     # fish 2 enters [2, 1] 1.25 s after setting off, 1.15 s from now
-    assert done == [ev.Stop("fish 1 no_path at [2, 1], 1.2 s ahead", 0.0)]
+    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus"]
+    assert done[0] == ev.Stop("fish 1 no_path at [2, 1], 1.2 s ahead", 0.0)
+    assert (done[1].plan.status, done[1].plan.cells) == ("holding", ((2, 0),))
     assert f.core.mem.replan.due == pytest.approx(100.1) and f.core.mem.replan.urgent_at == -math.inf
 
 

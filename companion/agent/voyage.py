@@ -189,6 +189,11 @@ class Voyage:
             self.mem.observe_until = e.view.fleet_s + observe_s
             self.mem.log.warning("stopped: %s; watching %.1f s before the replan", why, observe_s)
         plan = self.mem.plan
+        if plan is not None and plan.moving and self.mem.state == FishState.RUNNING:
+            # stopped under way (an obstacle or a stopped fish ahead, a first leg that runs into the
+            # fleet): the fleet must see it stand, not a moving plan re-timed on and on while it waits
+            return self._still(e.view, "holding", self.mem.cell(e.view)) + self.mem.set_state(
+                e.view, FishState.HOLDING, f"stopped: {why}")
         if plan is None or plan.moving or cells_near(self.mem.position(e.view), TRACK_HALFWIDTH_CELLS) <= set(plan.cells):
             return []
         # the cells held were where the fish was when it decided to stop; on a slow link the mode
