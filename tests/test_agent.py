@@ -240,6 +240,20 @@ def test_a_fish_that_stopped_on_the_new_way_during_the_upload_keeps_the_fish_fro
     assert f.core.mem.replan.reason.startswith("after the upload") and f.core.mem.replan.urgent_at == -math.inf
 
 
+def test_after_the_upload_a_plan_the_route_was_made_round_does_not_keep_the_fish_from_starting(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    crossing = Plan("t", 1, 7, T0, "planned", (0, 4), (9, 4), tuple((r, 4) for r in range(10)),
+                    tuple(T0 + 1.25 * r for r in range(10)))
+    f.fleet.update_plan(crossing)
+    f.t = 0.2
+    f.core.mem.replan.request("test", f.view().mono_s, delay_s=0.0)
+    route = f.core.handle(ev.ClockTick(f.view()))[-1]
+    assert route.respected == (crossing,)
+    (upload,) = f.core.handle(f.outcome(route))  # this test's A* runs into the crossing anyway
+    f.t = 0.4
+    assert kinds(f.core.handle(f.outcome(upload))) == ["StartMission"]  # the check after setting off replans
+
+
 def test_a_fish_that_stops_farther_on_than_the_cells_it_held_holds_where_it_really_stopped(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
     f.t, f.rc = 0.2, (2.5, 0.5)

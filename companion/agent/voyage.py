@@ -111,17 +111,22 @@ class Voyage:
         self.pending = Pending(result, waypoints, via_start, tuple(items))
         return [ev.Upload(tuple(items))]
 
-    def _first_leg_conflict(self, view: ev.VehicleView, result: PlanResult, origin: Point, via_start: bool = False):
+    def _first_leg_conflict(self, view: ev.VehicleView, result: PlanResult, origin: Point, via_start: bool = False,
+                            new_only: bool = False):
         """The conflict, if any, of the way from ``origin`` to the second waypoint (through the first one's
         centre with ``via_start``) with the plans this fish respects now (the planner kept clear the
-        line from the start cell's centre, round the plans it was given)."""
+        line from the start cell's centre, round the plans it was given); ``new_only``: with those
+        that came since it planned."""
         first, last = waypoint_times(result.cells, result.times, result.waypoints, view.fleet_s, self.mem.sec_per_cell)
         cells, times = timed_track(stops(result.waypoints, first, last, origin, via_start))
         mine = bus.Plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, bus.MOVING, cells[0], self.mem.goal,
                         tuple(cells), tuple(times))
         arrive = first[result.waypoints[1]]
         respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.commit_until(view.fleet_s))
+        known = self.mem.planned_round or {}
         for other in respected:
+            if new_only and known.get(str(other.fish)) == other.seq:
+                continue
             c = first_conflict(mine, other, check_margin(self.mem.margin_s))
             if c is not None and c.t <= arrive:
                 return c
@@ -142,10 +147,13 @@ class Voyage:
             # (on a loaded machine at a high speedup fish set off seconds after planning)
             self.mem.replan.request("moved during the upload", e.view.mono_s, urgent_at=-math.inf, delay_s=0.0)
             return [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
-        c = self._first_leg_conflict(e.view, pending.result, self.mem.position(e.view), pending.via_start)
+        c = self._first_leg_conflict(e.view, pending.result, self.mem.position(e.view), pending.via_start,
+                                     new_only=True)
         if c is not None:
             # the fleet changed during a slow upload (a fish stopped on the new way, a new plan crosses
-            # it): starting would take this fish into it before the next check could stop it
+            # it): starting would take this fish into it before the next check could stop it. Against the
+            # plans it planned round, a late start only shifts its times, which the check after setting
+            # off replans for under way; stopping for those too would keep a fish in a crowd replanning
             self.mem.replan.request(f"after the upload, the first leg runs into {c}", e.view.mono_s,
                                     urgent_at=-math.inf, delay_s=0.0)
             return [] if self.mem.stopped else [ev.Stop(f"after the upload, the first leg runs into {c}", 0.0)]
