@@ -148,12 +148,13 @@ class Voyage:
             self.mem.replan.request("moved during the upload", e.view.mono_s, urgent_at=-math.inf, delay_s=0.0)
             return [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
         c = self._first_leg_conflict(e.view, pending.result, self.mem.position(e.view), pending.via_start,
-                                     new_only=True)
+                                     new_only=not self.mem.stopped)
         if c is not None:
             # the fleet changed during a slow upload (a fish stopped on the new way, a new plan crosses
-            # it): starting would take this fish into it before the next check could stop it. Against the
-            # plans it planned round, a late start only shifts its times, which the check after setting
-            # off replans for under way; stopping for those too would keep a fish in a crowd replanning
+            # it): starting would take this fish into it before the next check could stop it. A stopped
+            # fish waits anyway, and checks every plan. A moving one set off late only shifts its times
+            # into the plans it planned round, which the check after setting off replans for under way;
+            # stopping it for those too would keep a fish in a crowd replanning
             self.mem.replan.request(f"after the upload, the first leg runs into {c}", e.view.mono_s,
                                     urgent_at=-math.inf, delay_s=0.0)
             return [] if self.mem.stopped else [ev.Stop(f"after the upload, the first leg runs into {c}", 0.0)]
