@@ -48,7 +48,6 @@ class Companion:
         self.fleet_ids = frozenset(priorities)
         self.session = None
         self.bus = None
-        self.pacer = Pacer()  # the bus reader gives way to the fish's planning (`companion.pacing`)
         if use_bus:
             import zenoh
 
@@ -60,7 +59,8 @@ class Companion:
             # every companion reads both forms; it writes the compact one where the fleet's config says
             self.bus = compact.ThinBus(self.session, cfg.fleet, cfg.grid, z.fleet_key,
                                        write=z.plan_encoding == "compact")
-            self.bus.pacer = self.pacer
+        # the bus reader gives way to the fish's planning through it (`companion.pacing`)
+        self.pacer = self.bus.pacer if self.bus is not None else Pacer()
         self.heard = Heard()  # the fish of other processes, by their samples (`companion.busloss`)
         self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard, self.pacer)
                        for f in cfg.fish]

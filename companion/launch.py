@@ -182,6 +182,11 @@ class Child:
             self._log.close()
         return self.popen.returncode
 
+    def kill(self, timeout_s: float = KILL_TIMEOUT_S) -> int:
+        """SIGKILL to the child's process group, as a crash or a power cut: no clean shutdown; the exit code."""
+        os.killpg(self.popen.pid, signal.SIGKILL)
+        return self.popen.wait(timeout_s)
+
     def __enter__(self) -> Child:
         return self
 

@@ -227,6 +227,11 @@ class Recorder:
         self.session.close()
 
 
+def collision_events(truth_log: Path) -> list[str]:
+    """The collision records of an emulator's ``--log`` (none when it wrote no log)."""
+    return [ln for ln in truth_log.read_text().splitlines() if '"collision"' in ln] if truth_log.exists() else []
+
+
 class FleetRun:
     """Emulator + companion process(es) for one scenario, on ephemeral ports; everything stopped on exit.
 
@@ -324,7 +329,7 @@ class FleetRun:
         (default: every plan the recorder heard)."""
         truth = self.ground_truth()
         finals = {int(f): tuple(s["final_cell"]) for f, s in truth["fish"].items()}
-        events = [ln for ln in (self.tmp / "truth.jsonl").read_text().splitlines() if '"collision"' in ln]
+        events = collision_events(self.tmp / "truth.jsonl")
         assert (truth["collisions"], finals) == (0, self.goals), (truth, events)
         conflicts = independent_conflicts(self.recorder.plans() if plans is None else plans)
         assert conflicts == [], conflicts

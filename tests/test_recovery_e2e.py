@@ -21,7 +21,6 @@ cells == goals, 0 collisions), plus the margin-0 vertex/swap check of
 
 from __future__ import annotations
 
-import os
 import queue
 import signal
 import time
@@ -142,9 +141,7 @@ def test_killed_peer_restarts_and_rejoins_the_fleet(tmp_path):
 
 
 def kill_fish_3(run: FleetRun) -> None:
-    victim = run.companions[2]
-    os.killpg(victim.popen.pid, signal.SIGKILL)
-    assert victim.popen.wait(10) == -signal.SIGKILL
+    assert run.companions[2].kill() == -signal.SIGKILL
 
 
 def restart_fish_3(run: FleetRun) -> Child:

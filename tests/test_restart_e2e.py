@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 
 import pytest
 from e2e import pair_fleet_toml
@@ -27,8 +25,7 @@ def test_a_restarted_companion_resumes_the_mission_without_uploading(tmp_path):
         running = first.wait_for("fish 1: running (plan ", 10.0)
         first_seq = int(running.split("(plan ")[1].split(":")[0])
         # crash the companion while the fish swims (no clean shutdown: SIGKILL)
-        os.killpg(first.popen.pid, signal.SIGKILL)
-        first.popen.wait(10)
+        first.kill()
         second = procs.companion(tmp_path / "fleet.toml", name="companion-2", ready=None)
         line = second.wait_for("fish 1: running (resumed the vehicle's mission")
         second.wait_for("fish 1: reached", 60.0)

@@ -19,38 +19,19 @@ cells == goals, 0 collisions), the collisions the killed one logged (its
 
 from __future__ import annotations
 
-import json
-import os
-import signal
 import time
 
 import numpy as np
 import pytest
-from e2e import FleetRun, independent_conflicts
+from e2e import FleetRun, collision_events, independent_conflicts
 from procs import free_port, launch
+from test_bus_loss_e2e import COLS, FISH, ROWS, SPEEDUP  # three routes that cross in the middle
 
 pytestmark = pytest.mark.slow
 
-ROWS, COLS = 10, 30
-FISH = [  # (id, start, heading_deg, goal): the three routes cross in the middle
-    (1, (1, 0), 90.0, (8, 29)),
-    (2, (8, 0), 90.0, (1, 29)),
-    (3, (5, 0), 90.0, (5, 29)),
-]
-SPEEDUP = 2
 SWIM_BEFORE_S = 3.0  # wall s under way before the restart: a duration of the scenario, not a wait for an event
 ROUTER_DOWN_S = 5.0
 EMULATOR_DOWN_S = 2.0  # after every link is lost (3 s of silence)
-
-
-def kill(child) -> None:
-    """SIGKILL, as a crash or a power cut: no clean shutdown."""
-    os.killpg(child.popen.pid, signal.SIGKILL)
-    child.popen.wait(10)
-
-
-def collisions_logged(path) -> list[str]:
-    return [ln for ln in path.read_text().splitlines() if '"collision"' in ln] if path.exists() else []
 
 
 def test_a_router_restarted_mid_run_is_rejoined_and_every_fish_arrives(tmp_path):
@@ -64,7 +45,7 @@ def test_a_router_restarted_mid_run_is_rejoined_and_every_fish_arrives(tmp_path)
             for fid, comp in enumerate(run.companions, 1):
                 comp.wait_for(f"fish {fid}: running (plan", 30.0)
             time.sleep(SWIM_BEFORE_S)
-            kill(router)
+            router.kill()
             time.sleep(ROUTER_DOWN_S)
             procs.router(router_at, name="router-2")
             for fid, comp in enumerate(run.companions, 1):
@@ -81,13 +62,13 @@ def test_an_emulator_restarted_mid_run_has_every_fish_started_again_from_where_i
         for fid in (1, 2, 3):
             run.companions[0].wait_for(f"fish {fid}: running (plan", 30.0)
         time.sleep(SWIM_BEFORE_S)
-        kill(run.sitl)
+        run.sitl.kill()
         for fid in (1, 2, 3):  # until then a fish may still re-time its plan, on the old clock
             run.companions[0].wait_for(f"fish {fid}: lost (link lost", 10.0)
         run.recorder.drain()
         before = {f: p["seq"] for f, p in run.recorder.latest().items()}
         first_log = tmp_path / "truth.jsonl"
-        first_collisions = collisions_logged(first_log)
+        first_collisions = collision_events(first_log)
         first_log.rename(tmp_path / "truth-first.jsonl")
         time.sleep(EMULATOR_DOWN_S)
         run.sitl = run.procs.emulator(run.scenario, speedup=run.speedup, base_port=run.base,
