@@ -548,3 +548,16 @@ def test_a_holding_fish_whose_goal_was_another_fishs_echo_replans_when_that_fish
     published = [a.plan for a in done if isinstance(a, ev.PublishPlan)]
     assert f.core.state == FishState.RUNNING, kinds(done)
     assert [(p.status, p.cells[-1]) for p in published] == [("planned", (0, 9))]
+
+
+def test_after_the_upload_a_conflict_where_the_fish_stands_does_not_keep_it_from_starting(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.t = 0.2
+    f.core.mem.replan.request("test", f.view().mono_s, delay_s=0.0)
+    route = f.core.handle(ev.ClockTick(f.view()))[-1]
+    (upload,) = f.core.handle(f.outcome(route))
+    # a new plan of fish 1 passes the cell fish 2 stands in, now: not starting would not avoid it
+    f.fleet.update_plan(Plan("t", 1, 9, T0, "planned", (1, 0), (3, 0), ((1, 0), (2, 0), (3, 0)),
+                             (T0, T0 + 0.2, T0 + 1.45)))
+    f.t = 0.4
+    assert kinds(f.core.handle(f.outcome(upload))) == ["StartMission"]

@@ -149,7 +149,9 @@ class Voyage:
             return [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
         c = self._first_leg_conflict(e.view, pending.result, self.mem.position(e.view), pending.via_start,
                                      new_only=not self.mem.stopped)
-        if c is not None:
+        # a conflict in the cells the fish stands in is there whether it starts or not (the other fish
+        # plans round its hold): not starting would only make it replan into the same one again
+        if c is not None and c.cell not in cells_near(self.mem.position(e.view), TRACK_HALFWIDTH_CELLS):
             # the fleet changed during a slow upload (a fish stopped on the new way, a new plan crosses
             # it): starting would take this fish into it before the next check could stop it. A stopped
             # fish waits anyway, and checks every plan. A moving one set off late only shifts its times
