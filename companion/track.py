@@ -66,6 +66,26 @@ def stops(waypoints: list[Cell], first: dict[Cell, float], last: dict[Cell, floa
     return [(origin, t, t)] + (out if via_start or len(out) == 1 else out[1:])
 
 
+def along_route(waypoints: list[Cell], p: Point) -> tuple[int, float]:
+    """Where a fish at ``p`` is along the segments between the waypoints' centres: the index of the
+    waypoint it swims to (at least 1) and the share of that segment behind it, on the nearest
+    segment (the first of equally near ones).
+
+    >>> along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.4))
+    (2, 0.25)
+    """
+    best = (math.inf, 1, 0.0)
+    for i in range(1, len(waypoints)):
+        a, b = centre(waypoints[i - 1]), centre(waypoints[i])
+        dr, dc = b[0] - a[0], b[1] - a[1]
+        length2 = dr * dr + dc * dc or 1.0
+        u = min(max(((p[0] - a[0]) * dr + (p[1] - a[1]) * dc) / length2, 0.0), 1.0)
+        d = math.dist(p, (a[0] + u * dr, a[1] + u * dc))
+        if d < best[0] - 1e-9:
+            best = (d, i, u)
+    return best[1], best[2]
+
+
 def timed_track(route: list[Stop]) -> tuple[list[Cell], list[float]]:
     """The cells the fish sweeps along its stops, and when it enters each (fleet clock).
 

@@ -176,7 +176,8 @@ class FakeVehicle:
     TELEMETRY_HZ = 20.0
 
     def __init__(
-        self, sysid=1, *, origin_after_s: float | None = 0.0, speedup=1.0, drop_commands=None, signing_key=None
+        self, sysid=1, *, origin_after_s: float | None = 0.0, speedup=1.0, drop_commands=None, signing_key=None,
+        set_current_command=False,
     ):
         self.sysid = sysid
         self.speedup = speedup
@@ -197,6 +198,7 @@ class FakeVehicle:
         self.intervals: dict[int, float] = {}
         self.armed, self.custom_mode, self.mission_current = False, MODE_MANUAL, 0
         self.accepts = 0
+        self.set_current_command = set_current_command  # MAV_CMD_DO_SET_MISSION_CURRENT, else unsupported
         self._actions: queue.Queue = queue.Queue()
         self._sel = selectors.DefaultSelector()
         self._stop = threading.Event()
@@ -322,6 +324,10 @@ class FakeVehicle:
             if int(msg.param2) == MODE_AUTO and not self.origin_ready():
                 return failed
             self.custom_mode = int(msg.param2)
+            return ok
+        if c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT and self.set_current_command:
+            self.enc.mission_current_send(self.mission_current)  # the stream's last report, sent just before
+            self.mission_current = int(msg.param1)
             return ok
         if c == mavlink.MAV_CMD_MISSION_START:
             return ok if self.armed and self.custom_mode == MODE_AUTO else failed

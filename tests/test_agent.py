@@ -8,6 +8,7 @@ checks the actions it returns; nothing opens a socket or reads a clock.
 
 import math
 
+import numpy as np
 import pytest
 
 from companion.agent import events as ev
@@ -54,16 +55,17 @@ goal = [2, 9]
 class Fish:
     """One core and the vehicle it decides for, on a fake clock (both clocks advance together)."""
 
-    def __init__(self, tmp_path, fish_id=1):
+    def __init__(self, tmp_path, fish_id=1, chart=None):
         path = tmp_path / "fleet.toml"
         path.write_text(FLEET)
         self.cfg = load_fleet(path)
         self.fleet = FleetState({f.id: f.priority for f in self.cfg.fish}, release_after_s=30.0)
-        self.core = FishCore(self.cfg, self.cfg.fish[fish_id - 1], None, self.fleet, seq=100)
+        self.core = FishCore(self.cfg, self.cfg.fish[fish_id - 1], chart, self.fleet, seq=100)
         self.t = 0.0  # seconds since the start, on both clocks
         self.rc = (0.5, 0.5)
         self.armed, self.mode, self.lost = True, MODE_AUTO, False
         self.last_reached = None
+        self.mission_current = None
         self.fence = ()  # the vehicle's geofence items
         self.mission_total = None  # MISSION_CURRENT.total
 
@@ -74,7 +76,7 @@ class Fish:
             sysid=1, heartbeat=Heartbeat(self.t, self.armed, 0, self.mode, 4, 12),
             position=GlobalPosition(self.t, lat, lon, 2.0, -2.0, 90.0, 0.0, 0.8, 0.0),
             heading_deg=90.0, home=Home(0.0, spec.origin_lat, spec.origin_lon, 0.0),
-            mission_current=None, mission_total=self.mission_total, last_reached=self.last_reached)
+            mission_current=self.mission_current, mission_total=self.mission_total, last_reached=self.last_reached)
         return ev.VehicleView(100.0 + self.t, T0 + self.t, st, self.lost, 1.0)
 
     def handle(self, event_type, *args) -> list:
@@ -137,6 +139,27 @@ def test_the_first_plan_is_planned_uploaded_started_and_published(tmp_path):
     assert plan.times == pytest.approx([T0 + 1.25 * c for c in range(10)])
     assert f.core.state == FishState.RUNNING and done[4].state == "running"
     assert f.fleet.latest_plan(1) == plan
+
+
+@pytest.mark.parametrize("current, track_from", [(3, "where it is"), (1, "back through the first waypoint")])
+def test_a_fish_that_passed_waypoints_before_the_start_was_acknowledged_publishes_its_track_on_from_there(
+        tmp_path, current, track_from):
+    chart = np.zeros((10, 10), bool)
+    chart[0:8, 4] = True  # a wall: the route runs down round its end and up again
+    f = Fish(tmp_path, chart=chart)
+    f.run(f.handle(ev.HeartbeatHeard))
+    f.armed, f.mode = False, 0
+    f.run(f.handle(ev.PositionValid))
+    (route,) = f.handle(ev.ClockTick)
+    (upload,) = f.core.handle(f.outcome(route))
+    (start,) = f.core.handle(f.outcome(upload))
+    assert f.core.voyage.pending.waypoints == [(8, 3), (8, 5), (0, 9)]  # items 1, 2, 3
+    # on a slow link the vehicle swam the mission for seconds before the last acknowledgement came:
+    # it is now a quarter of the way from (8, 5) to (0, 9), item 3 current (1: not confirmed)
+    f.t, f.rc, f.mission_current = 20.0, (6.5, 6.5), current
+    plan = next(a.plan for a in f.core.handle(f.outcome(start)) if isinstance(a, ev.PublishPlan))
+    assert (plan.cells[0], plan.times[0], plan.cells[-1]) == ((6, 6), T0 + 20.0, (0, 9))
+    assert ((8, 3) in plan.cells) == (track_from == "back through the first waypoint")
 
 
 def test_an_obstacle_close_ahead_stops_the_fish_which_watches_before_it_replans(tmp_path):

@@ -240,6 +240,19 @@ def test_set_current_falls_back_to_mission_set_current(vehicle, link):
     assert vehicle.received_of("MISSION_SET_CURRENT")[0].seq == 3
 
 
+def test_set_current_acknowledged_makes_the_item_current_whatever_the_last_report_said():
+    fake = FakeVehicle(set_current_command=True)
+    fake.mission_current = 7  # the old mission's item, reported once more just before the command is handled
+    try:
+        with VehicleLink(fake.connection, sysid=1) as lk:
+            lk.wait_heartbeat(5.0)
+            lk.set_current(1)
+            assert lk.state.mission_current == 1 and fake.mission_current == 1
+            assert fake.received_of("MISSION_SET_CURRENT") == []
+    finally:
+        fake.close()
+
+
 # --------------------------------------------------------------------------
 # Against the real emulator (python -m sitl)
 # --------------------------------------------------------------------------

@@ -24,7 +24,7 @@ from companion.mavlink import MODE_AUTO
 from companion.mavlink.mission import MissionItem, waypoint_items
 from companion.planner import PlanResult
 from companion.schedule import Schedule
-from companion.track import TRACK_HALFWIDTH_CELLS, hold_times, stops, timed_track, waypoint_times
+from companion.track import TRACK_HALFWIDTH_CELLS, along_route, hold_times, stops, timed_track, waypoint_times
 from companion.world import WorldView
 
 
@@ -176,16 +176,39 @@ class Voyage:
         result = pending.result
         now = view.fleet_s
         first, last = waypoint_times(result.cells, result.times, result.waypoints, now, self.mem.sec_per_cell)
-        # the route was timed from when planning began; the fish sets off only now, after the
-        # upload (seconds of fleet time at a speedup), so publish when it will really be where
-        late = max(now - first[result.waypoints[0]], 0.0)
         origin = self.mem.position(view)
-        swum = [(p, arr + late, dep + late) for p, arr, dep in stops(result.waypoints, first, last, origin,
-                                                                     pending.via_start)]
+        ahead = self._heading_to(view, result.waypoints, origin, pending.via_start)
+        if ahead is None:
+            # the route was timed from when planning began; the fish sets off only now, after the
+            # upload (seconds of fleet time at a speedup), so publish when it will really be where
+            late = max(now - first[result.waypoints[0]], 0.0)
+            swum = [(p, arr + late, dep + late) for p, arr, dep in stops(result.waypoints, first, last, origin,
+                                                                         pending.via_start)]
+        else:
+            # the vehicle started the mission before its acknowledgement came (a slow link) and has
+            # passed waypoints since: the track goes on from where it is, not back to the first
+            planned = stops(result.waypoints, first, last)
+            i, u = ahead
+            (_, _, dep), (_, arr, _) = planned[i - 1], planned[i]
+            late = now - (dep + u * (arr - dep))
+            swum = [(origin, now, now)] + [(p, a + late, d + late) for p, a, d in planned[i:]]
         actions = self._adopt(view, result, swum, len(pending.items) - 1)
         actions += self.mem.set_state(view, FishState.RUNNING, f"plan {self.mem.seq}: {len(pending.waypoints)} waypoints")
         self.replan_if_conflicting(view, f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:.1f} s after planning")
         return actions
+
+    def _heading_to(self, view: ev.VehicleView, waypoints: list[Cell], origin: Point,
+                    via_start: bool) -> tuple[int, float] | None:
+        """Where along the route (`along_route`) a fish that has already passed its second waypoint
+        is, when the vehicle's current mission item says so too; None for a fish that has not."""
+        i, u = along_route(waypoints, origin)
+        current = view.state.mission_current
+        # the current item is the vehicle's word that it passed the waypoints before it; it may still be
+        # the old mission's for a moment, so it only confirms what the position shows
+        passed = None if current is None else current - (1 if via_start else 0)
+        if i < 2 or passed is None or passed < 2:
+            return None
+        return (i, u) if passed >= i else (passed, 1.0)
 
     def on_stopped(self, e: ev.Stopped) -> list:
         why, observe_s = e.action.why, e.action.observe_s

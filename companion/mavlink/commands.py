@@ -207,6 +207,8 @@ class CommandClient:
         result = self.command_long(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, [seq])
         if result != mavlink.MAV_RESULT_UNSUPPORTED:
             self._accepted(f"set current item {seq}", result)
+            # a MISSION_CURRENT received before the acknowledgement may still name the old mission's item
+            self._telemetry.update(mission_current=seq)
             return
         target = self.endpoints.target_system
         self._conn.send(mavlink.MAVLink_mission_set_current_message(target, AUTOPILOT_COMPONENT, seq))
