@@ -15,10 +15,9 @@ writers, readers and tests all use them. Readers ignore unknown fields.
 Inside the companion a plan is a `Plan` value; `Plan.payload` and
 `Plan.from_payload` are its only conversions to and from the wire.
 
-Zenoh callbacks run on Zenoh's threads and must not block or call the API
-(zenoh-python docs), so the bus only parses and enqueues there (pausing only
-to give way to planning in a flood, `companion.pacing`); the daemon drains
-`Bus.inbox` on its own thread.
+Zenoh callbacks run on Zenoh's threads and must not block or call the API (zenoh-python
+docs), so the bus only parses and enqueues there (pausing only to give way to planning in
+a flood, `companion.pacing`); the daemon drains `Bus.inbox` on its own thread.
 """
 
 from __future__ import annotations
@@ -51,6 +50,7 @@ JSON = "application/json"
 QUERY_TIMEOUT_S = 2.0
 # What one payload may cost a reader, far above any real one (a 100 x 100 diagonal's plan: ~300 cells, 6 kB)
 MAX_PAYLOAD_BYTES, MAX_CELLS = 65_536, 4_096  # cells (and waypoints) in a plan or an obstacles report
+MAX_REACT_S = 600.0  # a plan's react_s (fleet seconds) at the most
 REJECT_LOG_FIRST, REJECT_LOG_EVERY = 10, 1_000  # rejections logged one by one per topic, then every 1000th
 
 
@@ -160,6 +160,8 @@ def validate_plan(d: dict) -> dict:
     if known is not None and not (isinstance(known, dict) and all(
             isinstance(v, int) and not isinstance(v, bool) for v in known.values())):
         raise PayloadError(f"{s}: planned_round must map fish ids to plan seqs, got {known!r:.60}")
+    if "react_s" in d and not 0.0 <= _need(d, "react_s", (int, float), s) <= MAX_REACT_S:  # optional
+        raise PayloadError(f"{s}: react_s must be seconds in [0, {MAX_REACT_S:g}], got {d['react_s']!r:.60}")
     return d
 
 
@@ -185,9 +187,10 @@ class Plan:
     plan (`companion.fleet.committed`), widened by ``slack_s`` (a clock that
     disagrees: `companion.clocks`); neither is on the wire. ``planned_round``
     names the plans (fish id as a string -> seq) the route was made round;
-    None where that is not known (a mission adopted after a restart). A
-    published moving plan's track is ``timed_track(stops)`` less its first
-    ``skipped`` cells (`companion.compact`, which carries the stops instead).
+    None where that is not known (a mission adopted after a restart);
+    ``react_s`` how long the fish needs to change course after it hears a plan
+    (`companion.fleet.committed`). A published moving plan's track is
+    ``timed_track(stops)`` less its first ``skipped`` cells (`companion.compact`).
     """
 
     fleet: str
@@ -208,6 +211,7 @@ class Plan:
     stops: tuple[Stop, ...] = ()
     skipped: int = 0
     slack_s: float = 0.0
+    react_s: float = 0.0
 
     @property
     def moving(self) -> bool:
@@ -222,6 +226,8 @@ class Plan:
              "planner": dict(self.planner), "replans": self.replans}
         if self.planned_round is not None:
             d["planned_round"] = dict(self.planned_round)
+        if self.react_s:
+            d["react_s"] = self.react_s
         return d
 
     @classmethod
@@ -233,7 +239,8 @@ class Plan:
             times=tuple(float(t) for t in d["times"]),
             waypoints=tuple(Waypoint(w["lat"], w["lon"], w["depth"], w["row"], w["col"]) for w in d["waypoints"]),
             length_m=float(d["length_m"]), planner=dict(d["planner"]), replans=d.get("replans", 0),
-            planned_round=None if d.get("planned_round") is None else dict(d["planned_round"]))
+            planned_round=None if d.get("planned_round") is None else dict(d["planned_round"]),
+            react_s=float(d.get("react_s", 0.0)))
 
 
 def waypoint(spec: GridSpec, cell: Cell) -> Waypoint:
@@ -353,13 +360,8 @@ class Message:
 class Bus:
     """One Zenoh session for a companion process (or a monitor): publish, subscribe, serve plans.
 
-    Parameters
-    ----------
-    session : zenoh.Session
-    fleet : str
-    fleet_key : bytes, optional
-        When set, published plans carry an HMAC tag and received plans without
-        a valid tag are rejected.
+    With a ``fleet_key``, published plans carry an HMAC tag and received plans
+    without a valid tag are rejected.
     """
 
     served = ("plan",)  # the plan topics this bus publishes, and answers queries on

@@ -17,9 +17,9 @@ varints (``s``), cells ``u row, u col`` or deltas ``s drow, s dcol`` from
 the cell before::
 
     plan:  0x11, flags, fish byte, u seq, u stamp_ms, u replans, start, goal,
-           stops body | cells body, [planned_round], [tag: 16 bytes]
+           stops body | cells body, [planned_round], [u react_s in 0.1 s], [tag: 16 bytes]
       flags: bits 0-1 status (planned, no_path, holding, reached); 2 stops body;
-             3 the stops pass through the first waypoint; 4 planned_round; 5 tag
+             3 the stops pass through the first waypoint; 4 planned_round; 5 tag; 6 react_s
       stops body:  u n_waypoints, first waypoint, deltas; the origin as
                    s, s in 1/1024 cell from the first waypoint's centre; the
                    first stop's arrival s ms from the stamp, then per stop
@@ -48,7 +48,8 @@ import hashlib
 import hmac
 import logging
 
-from companion.bus import MOVING, SCHEMA_POSE, Bus, Message, PayloadError, Plan, parse_key, validate_pose, waypoint
+from companion.bus import (MAX_REACT_S, MOVING, SCHEMA_POSE, Bus, Message, PayloadError, Plan, parse_key,
+                           validate_pose, waypoint)
 from companion.grid import Cell, GridSpec, centre, path_length
 from companion.track import Stop, timed_track
 
@@ -63,7 +64,7 @@ ENCODING = "application/octet-stream"
 # A new plan goes out compact once more, 2 s later, for subscribers the first put could not reach yet (a
 # session that just opened or linked); no more on a thin link: companions ask a fish that joins for its plan.
 COMPACT_REPEATS = 1
-_STOPS, _VIA_FIRST, _ROUND, _TAG = 4, 8, 16, 32
+_STOPS, _VIA_FIRST, _ROUND, _TAG, _REACT = 4, 8, 16, 32, 64
 _MAX_VARINT_BYTES = 10
 
 log = logging.getLogger(__name__)
@@ -222,6 +223,9 @@ def encode_plan(plan: Plan, fleet_key: bytes | None = None) -> bytes:
     if plan.planned_round is not None:
         flags |= _ROUND
         _round(body, plan)
+    if plan.react_s:
+        flags |= _REACT
+        body.u(round(plan.react_s * 10))
     flags |= _TAG if fleet_key else 0
     w.buf += bytes((PLAN_FORMAT, flags, plan.fish))
     for n in (plan.seq, stamp_ms, plan.replans, *plan.start, *plan.goal):
@@ -349,11 +353,12 @@ def decode_plan(data: bytes, fleet: str, fish: int, spec: GridSpec, fleet_key: b
         cells, times = _read_cells(r, spec, stamp_ms)
         wps = cells[-1:] if cells else ()
     planned_round = _read_round(r, seq) if flags & _ROUND else None
+    react_s = r.count("tenths of a second to react", round(MAX_REACT_S * 10)) / 10 if flags & _REACT else 0.0
     r.end()
     return Plan(fleet, fish, seq, stamp, status, start, goal, cells, times,
                 tuple(waypoint(spec, c) for c in wps),
                 path_length(list(wps)) * spec.cell_m if status == MOVING else 0.0, {}, replans, planned_round,
-                stops=stops, skipped=skipped)
+                stops=stops, skipped=skipped, react_s=react_s)
 
 
 def _read_stops(r: _Reader, spec: GridSpec, stamp_ms: int, via_first: bool):

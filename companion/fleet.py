@@ -25,11 +25,13 @@ The rules, each with the hazard it prevents:
   until it is released). Priorities form a strict order, so the first fish
   never yields and every replan is caused by a plan higher up: the fleet
   settles after at most one round per priority level (`FleetState.respected`).
-* **Commitment**: every fish plans round the next `COMMIT_CELLS` cells of
-  travel of every other fish, whatever its priority: a fish cannot get out
-  of the way sooner than it can replan, upload and turn, so a fish that
-  replans for a rock must not route through the cell a lower-priority fish is
-  crossing (`committed`, `commit_until`).
+* **Commitment**: every fish plans round what every other fish, whatever its
+  priority, will swim before it can change course (the ``react_s`` its plan
+  publishes: its debounce, then a stop or a replan, upload and start, as long
+  as its own took last) and `COMMIT_CELLS` cells of travel after that: a fish
+  that replans for a rock must not route through the cell a lower-priority
+  fish is crossing, nor one it enters before it hears the new plan and turns
+  (`committed`, `commit_until`).
 * **Who gives way in a race** (`binding`): a lower-priority fish's committed
   cells bind a fish only when that fish planned round the fish's current plan
   and still runs into it (it cannot get out of the way); two fish that
@@ -54,8 +56,8 @@ from companion.bus import Plan
 from companion.grid import Cell
 from companion.planner import Reservations
 
-# Every fish plans round the next this many cells of travel of every other fish, whatever their
-# priorities: a fish cannot get out of the way sooner than it can replan, upload and turn.
+# Every fish plans round this many cells of travel of every other fish beyond its reaction time,
+# whatever their priorities: a fish cannot get out of the way sooner than it can react and turn.
 COMMIT_CELLS = 2.0
 # A published plan is replanned only when another comes closer than this share of the safety
 # margin: a fish that sets off 0.2 s late, or a neighbour re-timed by a second, must not start a
@@ -279,7 +281,8 @@ class FleetState:
     def respected(self, fish: int, plan: Plan, now_mono: float | None = None,
                   commit_until: float | None = None) -> Plan | None:
         """What of another fish's plan fish must plan around: all of it when that fish outranks it or
-        is not moving; else its part committed by ``commit_until`` (fleet clock; None: nothing).
+        is not moving; else its part committed by ``commit_until`` (fleet clock; None: nothing) plus
+        the time that fish needs to react (``react_s``).
         Nothing of a lost fish's plan once it is released."""
         now_mono = time.monotonic() if now_mono is None else now_mono
         if plan.fish == fish or not plan.cells:
@@ -292,7 +295,7 @@ class FleetState:
             plan = dataclasses.replace(plan, slack_s=slack)
         if self.respects_all(fish, plan):
             return plan
-        return None if commit_until is None else committed(plan, commit_until)
+        return None if commit_until is None else committed(plan, commit_until + plan.react_s)
 
     def positions(self, exclude: int) -> list[Cell]:
         """Last known cells of the other fish (their sonar echoes are not obstacles)."""

@@ -52,8 +52,9 @@ def test_valid_plan_passes_and_unknown_fields_are_ignored():
 
 
 def test_a_plan_value_is_its_payload_and_back():
-    d = good_plan(replans=4, planned_round={"1": 9})
+    d = good_plan(replans=4, planned_round={"1": 9}, react_s=2.5)
     plan = busmod.Plan.from_payload(validate_plan(d))
+    assert plan.react_s == 2.5
     assert (plan.fish, plan.seq, plan.cells, plan.times) == (2, 3, ((0, 0), (0, 1), (0, 2)), (100.0, 101.25, 102.5))
     assert plan.waypoints[1] == busmod.Waypoint(1.0, 2.1, 2.0, 0, 2) and plan.moving
     assert plan.payload() == d
@@ -75,6 +76,10 @@ def test_a_plan_value_is_its_payload_and_back():
     ("planned_round", [3], "planned_round"),
     ("planned_round", {"3": "17"}, "planned_round"),
     ("replans", "many", "replans"),
+    ("react_s", -0.1, "react_s must be seconds in [0, 600]"),
+    ("react_s", float("nan"), "react_s"),
+    ("react_s", 601, "react_s"),
+    ("react_s", True, "react_s"),
 ])
 def test_validate_plan_errors_name_the_field(field, value, words):
     with pytest.raises(PayloadError) as exc:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -48,7 +49,7 @@ def by_compact(plan: bus.Plan, key=None, spec=SPEC) -> bus.Plan:
 
 
 FIELDS = ("fleet", "fish", "seq", "stamp", "status", "start", "goal", "cells", "times", "waypoints",
-          "length_m", "replans", "planned_round")
+          "length_m", "replans", "planned_round", "react_s")
 
 
 def assert_same(a: bus.Plan, b: bus.Plan) -> None:
@@ -233,7 +234,8 @@ def plans(draw):
         status = draw(st.sampled_from(["no_path", "reached", "holding"]))
         plan = bus.still_plan("demo", fish, seq, compact.quantized_stamp(t0), status, wps[-1], held, wps[-1],
                               spec, 1)
-    return plan, spec
+    react = draw(st.sampled_from([0.0, 0.1, 0.3, 2.7, 19.9, bus.MAX_REACT_S]))  # as a fish publishes it
+    return dataclasses.replace(plan, react_s=react), spec
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -103,6 +103,15 @@ def test_a_lower_priority_fish_is_respected_for_its_committed_cells_only():
     assert fs.plans_to_respect(3, now_mono=0.0, commit_until=11.5) == [p2]  # fish 2 outranks 3: all of it
 
 
+def test_a_lower_priority_fish_that_reacts_slowly_is_respected_for_as_much_longer():
+    fs = FleetState({}, release_after_s=30.0)
+    p2 = dataclasses.replace(plan(2, [(0, 0), (0, 1), (0, 2), (0, 3)], [10.0, 11.0, 12.0, 13.0]), react_s=1.0)
+    fs.update_plan(p2)
+    # the cells fish 2 enters by 11.5 s plus the second it takes to change course
+    (bound,) = fs.plans_to_respect(1, now_mono=0.0, commit_until=11.5)
+    assert (bound.cells, bound.until) == (((0, 0), (0, 1), (0, 2)), 13.0)
+
+
 def test_committed_part_of_a_plan_starting_later_is_its_first_cell():
     p = plan(2, [(0, 0), (0, 1)], [10.0, 11.0])
     assert committed(p, 5.0).cells == ((0, 0),)

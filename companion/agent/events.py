@@ -160,21 +160,24 @@ class Uploaded:
 @dataclass(frozen=True)
 class MissionStarted:
     """Outcome of `StartMission`; ``auto_set``: AUTO was accepted (the fish is no longer stopped);
-    ``failed_step``: which of "arm", "current item", "AUTO", "mission start" failed (with ``error``)."""
+    ``failed_step``: which of "arm", "current item", "AUTO", "mission start" failed (with ``error``);
+    ``elapsed_s``: wall seconds it took."""
 
     view: VehicleView
     error: str | None
     auto_set: bool
     failed_step: str = ""
+    elapsed_s: float = 0.0
 
 
 @dataclass(frozen=True)
 class Stopped:
-    """Outcome of `Stop`: None, or why POSHOLD was not accepted."""
+    """Outcome of `Stop`: None, or why POSHOLD was not accepted; ``elapsed_s``: wall seconds it took."""
 
     view: VehicleView
     action: Stop
     error: str | None
+    elapsed_s: float = 0.0
 
 
 @dataclass(frozen=True)

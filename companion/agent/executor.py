@@ -146,11 +146,12 @@ class FishAgent:
     # ---- the vehicle -------------------------------------------------------
 
     def _stop(self, a: ev.Stop) -> ev.Stopped:
+        began = time.monotonic()
         try:
             self.link.set_mode(MODE_POSHOLD)
         except LinkError as exc:
-            return ev.Stopped(self.view(), a, str(exc))
-        return ev.Stopped(self.view(), a, None)
+            return ev.Stopped(self.view(), a, str(exc), time.monotonic() - began)
+        return ev.Stopped(self.view(), a, None, time.monotonic() - began)
 
     def _plan(self, a: ev.PlanRoute) -> ev.Planned:
         core = self.core
@@ -163,6 +164,7 @@ class FishAgent:
         return ev.Uploaded(self.view(), self.link.upload_mission(list(a.items)))
 
     def _start_mission(self, a: ev.StartMission) -> ev.MissionStarted:
+        began = time.monotonic()
         auto_set = False
         step = "arm"
         try:
@@ -177,8 +179,8 @@ class FishAgent:
             step = "mission start"
             self.link.start_mission()
         except LinkError as exc:  # CommandRejected and CommandTimeout too
-            return ev.MissionStarted(self.view(), str(exc), auto_set, step)
-        return ev.MissionStarted(self.view(), None, auto_set)
+            return ev.MissionStarted(self.view(), str(exc), auto_set, step, time.monotonic() - began)
+        return ev.MissionStarted(self.view(), None, auto_set, "", time.monotonic() - began)
 
     def _download(self, a: ev.DownloadMission) -> ev.MissionDownloaded:
         return self._downloaded(ev.MissionDownloaded, self.link.download_mission, a.timeout_s)

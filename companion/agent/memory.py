@@ -24,6 +24,13 @@ from companion.track import nearest_index
 
 log = logging.getLogger("shoal.companion")
 
+# A running fish that would swim more than this many cells (at its speed, on the fleet clock) in the
+# time its latest planning and upload took stops first (POSHOLD) and plans from where it stands: on a
+# slow link (10 % loss, 100 ms latency: 8 to 10 s for 30 items) it would otherwise swim on for metres
+# along a plan the replan was made to leave, then turn back at speed, swinging wide, to the new
+# mission's first waypoint. On a quiet link (tens of milliseconds) nothing changes.
+SLOW_REPLAN_CELLS = 1.0
+
 
 class FishState(str, Enum):
     """The agent's state, as ``shoal.status/1`` and ``shoal.pose/1`` publish it."""
@@ -77,7 +84,8 @@ class FishMemory:
         self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells
         self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
         self.plan_repeats = 0  # how often the latest plan was published again (`PLAN_REPEAT_S`)
-        self.took = {"plan": 0.0, "upload": 0.0}  # wall seconds the latest planning and upload took
+        # wall seconds the latest planning, upload, mission start and stop (the mode change) took
+        self.took = {"plan": 0.0, "upload": 0.0, "start": 0.0, "stop": None}
         self.clock: dict | None = None  # published in every status (`companion.agent.clockwatch`)
         self.position_check = PositionCheck(self.spec, fish.speed_mps, self.log)
 
@@ -114,7 +122,26 @@ class FishMemory:
         return ev.PublishStatus(self.state.value, self.detail, self.replans, self.sonar_rejected, self.sonar_skipped,
                                 self.clock)
 
+    def replan_swims(self, clock_rate: float) -> float:
+        """Cells the fish would swim on in the time its latest planning and upload took."""
+        return (self.took["plan"] + self.took["upload"]) * clock_rate / self.sec_per_cell
+
+    def react_s(self, clock_rate: float) -> float:
+        """Fleet seconds the fish takes to change course once it hears a plan in its way (every plan
+        it publishes says so, `companion.fleet.committed`): the debounce, then a stop when its replans
+        are slow (`SLOW_REPLAN_CELLS`; before its first stop, as long as its mission start took), else
+        planning, upload and start."""
+        t = self.took
+        if self.replan_swims(clock_rate) > SLOW_REPLAN_CELLS:
+            course = t["start"] if t["stop"] is None else t["stop"]
+        else:
+            course = t["plan"] + t["upload"] + t["start"]
+        return round((self.replan.debounce_s + course) * clock_rate, 1)
+
     def publish(self, view: ev.VehicleView, plan: bus.Plan) -> ev.PublishPlan:
+        """Publish the route's plan, with the fish's reaction time (`react_s`)."""
+        plan = dataclasses.replace(plan, react_s=min(self.react_s(view.clock_rate), bus.MAX_REACT_S))
+        self.route.plan = plan
         self.last["plan"], self.plan_repeats = view.mono_s, 0
         return ev.PublishPlan(plan)
 

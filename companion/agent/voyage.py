@@ -16,7 +16,7 @@ import math
 
 from companion import bus, compact
 from companion.agent import events as ev
-from companion.agent.memory import FishMemory, FishState, Route
+from companion.agent.memory import SLOW_REPLAN_CELLS, FishMemory, FishState, Route
 from companion.config import FleetConfig
 from companion.fleet import FleetState, check_margin, first_conflict
 from companion.grid import Cell, Point, cells_near, centre, clear_line, path_length
@@ -24,16 +24,11 @@ from companion.mavlink import MODE_AUTO
 from companion.mavlink.mission import MissionItem, waypoint_items
 from companion.planner import PlanResult
 from companion.schedule import Schedule
-from companion.track import TRACK_HALFWIDTH_CELLS, along_route, hold_times, stops, timed_track, waypoint_times
+from companion.track import (TRACK_HALFWIDTH_CELLS, along_route, hold_times, nearest_index, stops, timed_track,
+                             waypoint_times)
 from companion.world import WorldView
 
 
-# A running fish that would swim more than this many cells (at its speed, on the fleet clock) in the
-# time its latest planning and upload took stops first (POSHOLD) and plans from where it stands: on a
-# slow link (10 % loss, 100 ms latency: 8 to 10 s for 30 items) it would otherwise swim on for metres
-# along a plan the replan was made to leave, then turn back at speed, swinging wide, to the new
-# mission's first waypoint. On a quiet link (tens of milliseconds) nothing changes.
-SLOW_REPLAN_CELLS = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,7 +69,7 @@ class Voyage:
         """Stop first when the replan would take long enough to swim `SLOW_REPLAN_CELLS`; the held
         cells are published, so the fleet plans round where the fish really waits."""
         took = self.mem.took["plan"] + self.mem.took["upload"]
-        swum = took * view.clock_rate / self.mem.sec_per_cell
+        swum = self.mem.replan_swims(view.clock_rate)
         if self.mem.state != FishState.RUNNING or self.mem.stopped or swum <= SLOW_REPLAN_CELLS:
             return []
         return self.stop_and_hold(view, f"the last replan took {took:.1f} s ({swum:.1f} cells of swimming): "
@@ -166,6 +161,7 @@ class Voyage:
                                 auto_by=e.view.mono_s + self.cfg.companion.auto_timeout_s)]
 
     def on_started(self, e: ev.MissionStarted) -> list:
+        self.mem.took["start"] = e.elapsed_s
         if e.auto_set:
             self.mem.stopped = False
         if e.error is not None:  # CommandRejected and CommandTimeout too (logged by `Diagnostics`)
@@ -212,6 +208,7 @@ class Voyage:
 
     def on_stopped(self, e: ev.Stopped) -> list:
         why, observe_s = e.action.why, e.action.observe_s
+        self.mem.took["stop"] = e.elapsed_s
         if e.error is not None:
             if observe_s is None:
                 self.mem.log.error("could not switch to POSHOLD: %s", e.error)
@@ -282,24 +279,37 @@ class Voyage:
         if c is not None:
             self.mem.replan.request_for_conflict(f"{why}: {c}", c.t, view.mono_s)
 
-    def _still(self, view: ev.VehicleView, status: str, cell: Cell) -> list:
+    def _still(self, view: ev.VehicleView, status: str, cell: Cell, coast: bool = False) -> list:
         """Publish a plan that holds ``cell`` and every cell within `TRACK_HALFWIDTH_CELLS` of where the
-        fish is, for good (a fish stops anywhere in its cell)."""
+        fish is, for good (a fish stops anywhere in its cell); ``coast``: it is being stopped, and the
+        cells it swims on its track until the stop takes effect too."""
         held = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
+        held |= self._coasting(view) if coast else set()
         stamp = compact.quantized_stamp(view.fleet_s)
         plan = bus.still_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), stamp, status, cell, held,
                               self.mem.goal, self.mem.spec, self.mem.replans)
         self.mem.route = Route(plan, [], None, 0)
         return [self.mem.publish(view, plan)]
 
+    def _coasting(self, view: ev.VehicleView) -> set[Cell]:
+        """The cells of its moving plan a running fish still swims while a stop takes effect: as long
+        as its last stop took, or before its first one its mission start (on a lossy link, seconds)."""
+        plan, took = self.mem.plan, self.mem.took
+        if plan is None or not plan.moving or self.mem.stopped:
+            return set()
+        coast_s = (took["start"] if took["stop"] is None else took["stop"]) * view.clock_rate
+        k = nearest_index(self.mem.cell(view), plan.cells)
+        return {c for c, t in zip(plan.cells[k:], plan.times[k:]) if t - plan.times[k] <= coast_s}
+
     def _hold(self, view: ev.VehicleView, cell: Cell, why: str) -> list:
-        return [ev.Stop(why, None)] + self._still(view, "no_path", cell) + self.mem.set_state(
+        return [ev.Stop(why, None)] + self._still(view, "no_path", cell, coast=True) + self.mem.set_state(
             view, FishState.HOLDING, f"{why}: holding at {list(cell)}, status no_path")
 
     def stop_and_hold(self, view: ev.VehicleView, why: str, state: FishState) -> list:
-        """Stop (POSHOLD) and publish a plan that holds the cells where the fish is (status "holding")."""
-        return [ev.Stop(why, None)] + self._still(view, "holding", self.mem.cell(view)) + self.mem.set_state(
-            view, state, why)
+        """Stop (POSHOLD) and publish a plan that holds the cells where the fish is and those it swims
+        until it stops (status "holding")."""
+        return [ev.Stop(why, None)] + self._still(view, "holding", self.mem.cell(view), coast=True) + \
+            self.mem.set_state(view, state, why)
 
     def reached(self, view: ev.VehicleView) -> list:
         return self._still(view, "reached", self.mem.goal) + self.mem.set_state(
