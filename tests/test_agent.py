@@ -249,25 +249,28 @@ def test_a_fish_whose_replan_would_take_a_cell_of_swimming_stops_first_and_publi
     assert [a.plan.status for a in rest if isinstance(a, ev.PublishPlan)] == ["holding", "planned"]
 
 
-@pytest.mark.parametrize("upload_s, stop_s, react_s", [
-    (0.3, None, 2.0),  # quick replans: debounce 0.1 + plan 0.2 + upload 0.3 + start 0.4, at clock rate 2
-    (2.0, None, 1.0),  # slow ones stop first: debounce + the stop, taken as long as the start before any
-    (2.0, 0.25, 0.7),
+@pytest.mark.parametrize("upload_s, stops_took, react_s", [
+    (0.3, [], 2.0),  # quick replans: debounce 0.1 + plan 0.2 + upload 0.3 + start 0.4, at clock rate 2
+    (2.0, [], 1.0),  # slow ones stop first: debounce + the stop, taken as long as the start before any
+    (2.0, [0.25], 0.7),
+    (2.0, [1.2, 0.25, 0.1], 2.6),  # the longest of the last stops
+    (2.0, [1.2, 0.1, 0.1, 0.1, 0.1, 0.1], 0.4),  # of the last five
 ])
-def test_every_plan_says_how_long_the_fish_takes_to_change_course(tmp_path, upload_s, stop_s, react_s):
+def test_every_plan_says_how_long_the_fish_takes_to_change_course(tmp_path, upload_s, stops_took, react_s):
     f = Fish(tmp_path)
     f.set_off()
-    f.core.mem.took.update(plan=0.2, upload=upload_s, start=0.4, stop=stop_s)
+    f.core.mem.took.update(plan=0.2, upload=upload_s, start=0.4)
+    f.core.mem.stops_took.extend(stops_took)
     view = dataclasses.replace(f.view(), clock_rate=2.0)
     published = [a for a in f.core.voyage.stop_and_hold(view, "test", FishState.HOLDING) if isinstance(a, ev.PublishPlan)]
     assert [a.plan.react_s for a in published] == [react_s] and f.core.mem.plan.react_s == react_s
 
 
-@pytest.mark.parametrize("stop_s, held", [(None, {(0, 0), (0, 1)}), (2.5, {(0, 0), (0, 1), (0, 2)})])
-def test_a_fish_told_to_stop_holds_the_cells_it_swims_until_the_stop_takes_effect(tmp_path, stop_s, held):
+@pytest.mark.parametrize("stops_took, held", [([], {(0, 0), (0, 1)}), ([2.5, 0.2], {(0, 0), (0, 1), (0, 2)})])
+def test_a_fish_told_to_stop_holds_the_cells_it_swims_until_the_stop_takes_effect(tmp_path, stops_took, held):
     f = Fish(tmp_path)
     f.set_off()  # along row 0, a cell every 1.25 s; its mission start took no time
-    f.core.mem.took["stop"] = stop_s  # the last stop took 2.5 s: two cells more
+    f.core.mem.stops_took.extend(stops_took)  # a stop took 2.5 s: two cells more
     f.t, f.rc = 0.2, (0.5, 0.75)
     stop, publish = f.core.voyage.stop_and_hold(f.view(), "test", FishState.HOLDING)[:2]
     assert (type(stop), publish.plan.status, set(publish.plan.cells)) == (ev.Stop, "holding", held)

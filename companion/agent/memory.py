@@ -8,6 +8,7 @@ clock or a socket.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 from enum import Enum
@@ -30,6 +31,7 @@ log = logging.getLogger("shoal.companion")
 # along a plan the replan was made to leave, then turn back at speed, swinging wide, to the new
 # mission's first waypoint. On a quiet link (tens of milliseconds) nothing changes.
 SLOW_REPLAN_CELLS = 1.0
+STOPS_KEPT = 5
 
 
 class FishState(str, Enum):
@@ -84,8 +86,8 @@ class FishMemory:
         self.round_moving = True  # the plan keeps out of moving obstacles' predicted cells
         self.planned_round: dict[str, int] | None = None  # the plans (fish -> seq) the current route keeps clear of
         self.plan_repeats = 0  # how often the latest plan was published again (`PLAN_REPEAT_S`)
-        # wall seconds the latest planning, upload, mission start and stop (the mode change) took
-        self.took = {"plan": 0.0, "upload": 0.0, "start": 0.0, "stop": None}
+        self.took = {"plan": 0.0, "upload": 0.0, "start": 0.0}  # wall seconds the latest of each took
+        self.stops_took: collections.deque[float] = collections.deque(maxlen=STOPS_KEPT)  # the mode changes
         self.clock: dict | None = None  # published in every status (`companion.agent.clockwatch`)
         self.position_check = PositionCheck(self.spec, fish.speed_mps, self.log)
 
@@ -129,14 +131,17 @@ class FishMemory:
     def react_s(self, clock_rate: float) -> float:
         """Fleet seconds the fish takes to change course once it hears a plan in its way (every plan
         it publishes says so, `companion.fleet.committed`): the debounce, then a stop when its replans
-        are slow (`SLOW_REPLAN_CELLS`; before its first stop, as long as its mission start took), else
-        planning, upload and start."""
+        are slow (`SLOW_REPLAN_CELLS`, `stop_s`), else planning, upload and start."""
         t = self.took
-        if self.replan_swims(clock_rate) > SLOW_REPLAN_CELLS:
-            course = t["start"] if t["stop"] is None else t["stop"]
-        else:
-            course = t["plan"] + t["upload"] + t["start"]
+        slow = self.replan_swims(clock_rate) > SLOW_REPLAN_CELLS
+        course = self.stop_s() if slow else t["plan"] + t["upload"] + t["start"]
         return round((self.replan.debounce_s + course) * clock_rate, 1)
+
+    def stop_s(self) -> float:
+        """Wall seconds a stop may take: the longest of the last `STOPS_KEPT` (on a lossy link one
+        resent command makes a stop take seconds where the one before took a fifth of one), or
+        before the first, as long as the mission start took."""
+        return max(self.stops_took) if self.stops_took else self.took["start"]
 
     def publish(self, view: ev.VehicleView, plan: bus.Plan) -> ev.PublishPlan:
         """Publish the route's plan, with the fish's reaction time (`react_s`)."""

@@ -208,7 +208,7 @@ class Voyage:
 
     def on_stopped(self, e: ev.Stopped) -> list:
         why, observe_s = e.action.why, e.action.observe_s
-        self.mem.took["stop"] = e.elapsed_s
+        self.mem.stops_took.append(e.elapsed_s)
         if e.error is not None:
             if observe_s is None:
                 self.mem.log.error("could not switch to POSHOLD: %s", e.error)
@@ -292,12 +292,12 @@ class Voyage:
         return [self.mem.publish(view, plan)]
 
     def _coasting(self, view: ev.VehicleView) -> set[Cell]:
-        """The cells of its moving plan a running fish still swims while a stop takes effect: as long
-        as its last stop took, or before its first one its mission start (on a lossy link, seconds)."""
-        plan, took = self.mem.plan, self.mem.took
+        """The cells of its moving plan a running fish still swims while a stop takes effect (`stop_s`;
+        on a lossy link, seconds)."""
+        plan = self.mem.plan
         if plan is None or not plan.moving or self.mem.stopped:
             return set()
-        coast_s = (took["start"] if took["stop"] is None else took["stop"]) * view.clock_rate
+        coast_s = self.mem.stop_s() * view.clock_rate
         k = nearest_index(self.mem.cell(view), plan.cells)
         return {c for c, t in zip(plan.cells[k:], plan.times[k:]) if t - plan.times[k] <= coast_s}
 
