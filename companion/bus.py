@@ -223,11 +223,9 @@ class Plan:
              "stamp": self.stamp, "status": self.status, "start": list(self.start), "goal": list(self.goal),
              "cells": [list(c) for c in self.cells], "times": list(self.times),
              "waypoints": [w._asdict() for w in self.waypoints], "length_m": self.length_m,
-             "planner": dict(self.planner), "replans": self.replans}
+             "planner": dict(self.planner), "replans": self.replans, "react_s": self.react_s}
         if self.planned_round is not None:
             d["planned_round"] = dict(self.planned_round)
-        if self.react_s:
-            d["react_s"] = self.react_s
         return d
 
     @classmethod

@@ -48,13 +48,12 @@ import hashlib
 import hmac
 import logging
 
-from companion.bus import (MAX_REACT_S, MOVING, SCHEMA_POSE, Bus, Message, PayloadError, Plan, parse_key,
-                           validate_pose, waypoint)
+from companion import bus
+from companion.bus import MOVING, SCHEMA_POSE, Bus, Message, PayloadError, Plan, parse_key, validate_pose, waypoint
 from companion.grid import Cell, GridSpec, centre, path_length
 from companion.track import Stop, timed_track
 
-PLAN_FORMAT = 0x11
-POSE_FORMAT = 0x21
+PLAN_FORMAT, POSE_FORMAT = 0x11, 0x21  # the first byte of each
 STATUSES = ("planned", "no_path", "holding", "reached")
 POSE_STATES = ("connecting", "waiting_position", "running", "holding", "reached", "lost")
 ORIGIN_STEPS = 1024  # the origin to 1/1024 cell: 1 mm on a 1 m grid, and exact in binary floating point
@@ -353,7 +352,7 @@ def decode_plan(data: bytes, fleet: str, fish: int, spec: GridSpec, fleet_key: b
         cells, times = _read_cells(r, spec, stamp_ms)
         wps = cells[-1:] if cells else ()
     planned_round = _read_round(r, seq) if flags & _ROUND else None
-    react_s = r.count("tenths of a second to react", round(MAX_REACT_S * 10)) / 10 if flags & _REACT else 0.0
+    react_s = r.count("tenths of a second to react", round(bus.MAX_REACT_S * 10)) / 10 if flags & _REACT else 0.0
     r.end()
     return Plan(fleet, fish, seq, stamp, status, start, goal, cells, times,
                 tuple(waypoint(spec, c) for c in wps),
