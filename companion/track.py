@@ -66,16 +66,16 @@ def stops(waypoints: list[Cell], first: dict[Cell, float], last: dict[Cell, floa
     return [(origin, t, t)] + (out if via_start or len(out) == 1 else out[1:])
 
 
-def along_route(waypoints: list[Cell], p: Point) -> tuple[int, float]:
+def along_route(waypoints: list[Cell], p: Point, upto: int | None = None) -> tuple[int, float]:
     """Where a fish at ``p`` is along the segments between the waypoints' centres: the index of the
     waypoint it swims to (at least 1) and the share of that segment behind it, on the nearest
-    segment (the first of equally near ones).
+    segment (the first of equally near ones) of those that end at ``upto`` at the latest.
 
-    >>> along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.4))
-    (2, 0.25)
+    >>> along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.4)), along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.4), 1)
+    ((2, 0.25), (1, 1.0))
     """
     best = (math.inf, 1, 0.0)
-    for i in range(1, len(waypoints)):
+    for i in range(1, len(waypoints) if upto is None else min(upto + 1, len(waypoints))):
         a, b = centre(waypoints[i - 1]), centre(waypoints[i])
         dr, dc = b[0] - a[0], b[1] - a[1]
         length2 = dr * dr + dc * dc or 1.0

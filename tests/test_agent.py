@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from companion import compact
 from companion.agent import events as ev
 from companion.agent.core import FishCore, FishState
 from companion.agent.planning import plan_route
@@ -142,7 +143,8 @@ def test_the_first_plan_is_planned_uploaded_started_and_published(tmp_path):
     assert f.fleet.latest_plan(1) == plan
 
 
-@pytest.mark.parametrize("current, track_from", [(3, "where it is"), (1, "back through the first waypoint")])
+@pytest.mark.parametrize("current, track_from", [(3, "where it is"), (1, "back through the first waypoint"),
+                                                  (2, "via the second waypoint")])
 def test_a_fish_that_passed_waypoints_before_the_start_was_acknowledged_publishes_its_track_on_from_there(
         tmp_path, current, track_from):
     chart = np.zeros((10, 10), bool)
@@ -156,11 +158,20 @@ def test_a_fish_that_passed_waypoints_before_the_start_was_acknowledged_publishe
     (start,) = f.core.handle(f.outcome(upload))
     assert f.core.voyage.pending.waypoints == [(8, 3), (8, 5), (0, 9)]  # items 1, 2, 3
     # on a slow link the vehicle swam the mission for seconds before the last acknowledgement came:
-    # it is now a quarter of the way from (8, 5) to (0, 9), item 3 current (1: not confirmed)
+    # it is now a quarter of the way from (8, 5) to (0, 9), item 3 current (1, 2: it says it is not)
     f.t, f.rc, f.mission_current = 20.0, (6.5, 6.5), current
     plan = next(a.plan for a in f.core.handle(f.outcome(start)) if isinstance(a, ev.PublishPlan))
     assert (plan.cells[0], plan.times[0], plan.cells[-1]) == ((6, 6), T0 + 20.0, (0, 9))
-    assert ((8, 3) in plan.cells) == (track_from == "back through the first waypoint")
+    assert ((8, 3) in plan.cells, (8, 5) in plan.cells) == {
+        "where it is": (False, False), "back through the first waypoint": (True, True),
+        "via the second waypoint": (False, True)}[track_from]
+    if track_from == "via the second waypoint":  # back to (8, 5), 2.24 cells, then on as planned
+        assert plan.times[-1] == pytest.approx(T0 + 20.0 + (math.sqrt(5) + 4 * math.sqrt(5)) * 1.25, abs=0.01)
+    if track_from == "where it is":
+        # the rest of the leg, 3/4 of 4 * sqrt(5) cells at 1.25 s a cell, from now; its waypoints as its stops
+        assert plan.times[-1] == pytest.approx(T0 + 20.0 + 0.75 * 4 * math.sqrt(5) * 1.25, abs=0.01)
+        assert [(w.row, w.col) for w in plan.waypoints] == [(6, 6), (0, 9)]
+    assert compact.decode_plan(compact.encode_plan(plan), "t", 1, f.cfg.grid).cells == plan.cells
 
 
 def test_an_obstacle_close_ahead_stops_the_fish_which_watches_before_it_replans(tmp_path):
@@ -266,11 +277,12 @@ def test_every_plan_says_how_long_the_fish_takes_to_change_course(tmp_path, uplo
     assert [a.plan.react_s for a in published] == [react_s] and f.core.mem.plan.react_s == react_s
 
 
-@pytest.mark.parametrize("stops_took, held", [([], {(0, 0), (0, 1)}), ([2.5, 0.2], {(0, 0), (0, 1), (0, 2)})])
+@pytest.mark.parametrize("stops_took, held", [([], {(0, 0), (0, 1)}),
+                                               ([2.5, 0.2], {(0, 0), (0, 1), (0, 2), (0, 3)})])
 def test_a_fish_told_to_stop_holds_the_cells_it_swims_until_the_stop_takes_effect(tmp_path, stops_took, held):
     f = Fish(tmp_path)
     f.set_off()  # along row 0, a cell every 1.25 s; its mission start took no time
-    f.core.mem.stops_took.extend(stops_took)  # a stop took 2.5 s: two cells more
+    f.core.mem.stops_took.extend(stops_took)  # a stop took 2.5 s: two cells more, and one for the margin
     f.t, f.rc = 0.2, (0.5, 0.75)
     stop, publish = f.core.voyage.stop_and_hold(f.view(), "test", FishState.HOLDING)[:2]
     assert (type(stop), publish.plan.status, set(publish.plan.cells)) == (ev.Stop, "holding", held)
@@ -309,11 +321,21 @@ def test_a_fish_that_stops_farther_on_than_the_cells_it_held_holds_where_it_real
     f = fish_2_after_fish_1(tmp_path)
     f.t, f.rc = 0.2, (2.5, 0.5)
     stop, held = f.core.voyage.stop_and_hold(f.view(), "the bus is lost", FishState.BUS_LOST)[:2]
-    assert held.plan.cells == ((2, 0),)
+    assert held.plan.cells == ((2, 1), (2, 0))  # and the next cell, which it may coast into
     f.rc = (2.5, 2.5)  # the mode change took a second on a slow link: it stopped two cells on
     done = f.core.handle(ev.Stopped(f.view(), stop, None))
     assert [(a.plan.status, a.plan.cells, a.plan.seq > held.plan.seq) for a in done] == [("holding", ((2, 2),), True)]
     assert f.core.handle(ev.Stopped(f.view(), stop, None)) == []  # where it holds now: nothing more
+
+
+def test_a_fish_that_stops_short_of_the_cells_it_held_ahead_holds_only_where_it_stopped(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.core.mem.stops_took.append(2.0)  # a slow link: it holds the cells it may coast through
+    f.t, f.rc = 0.2, (2.5, 0.5)
+    stop, held = f.core.voyage.stop_and_hold(f.view(), "the bus is lost", FishState.BUS_LOST)[:2]
+    assert held.plan.cells == ((2, 1), (2, 2), (2, 0))  # 2 s and a cell: 2.6 cells of travel
+    done = f.core.handle(ev.Stopped(f.view(), stop, None))  # this mode change went through at once
+    assert [(a.plan.status, a.plan.cells) for a in done] == [("holding", ((2, 0),))]
 
 
 def test_the_fleet_check_finds_a_conflict_no_message_announced(tmp_path):

@@ -19,7 +19,7 @@ from companion.agent import events as ev
 from companion.agent.memory import SLOW_REPLAN_CELLS, FishMemory, FishState, Route
 from companion.config import FleetConfig
 from companion.fleet import FleetState, check_margin, first_conflict
-from companion.grid import Cell, Point, cells_near, centre, clear_line, path_length
+from companion.grid import Cell, Point, cell_of, cells_near, centre, clear_line, path_length
 from companion.mavlink import MODE_AUTO
 from companion.mavlink.mission import MissionItem, waypoint_items
 from companion.planner import PlanResult
@@ -27,8 +27,6 @@ from companion.schedule import Schedule
 from companion.track import (TRACK_HALFWIDTH_CELLS, along_route, hold_times, nearest_index, stops, timed_track,
                              waypoint_times)
 from companion.world import WorldView
-
-
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,29 +180,31 @@ class Voyage:
                                                                          pending.via_start)]
         else:
             # the vehicle started the mission before its acknowledgement came (a slow link) and has
-            # passed waypoints since: the track goes on from where it is, not back to the first
+            # passed waypoints since: the track goes on from where it is, not back to the first, and
+            # the plan's waypoints are the fish's cell and those still ahead (as its stops, which
+            # the compact form carries)
             planned = stops(result.waypoints, first, last)
-            i, u = ahead
-            (_, _, dep), (_, arr, _) = planned[i - 1], planned[i]
-            late = now - (dep + u * (arr - dep))
+            i = ahead
+            # there from here at the fish's speed: its time on the segment, or the way back to the
+            # waypoint the vehicle still swims to when it is past it
+            late = now + math.dist(origin, planned[i][0]) * self.mem.sec_per_cell - planned[i][1]
             swum = [(origin, now, now)] + [(p, a + late, d + late) for p, a, d in planned[i:]]
+            result = dataclasses.replace(result, waypoints=[cell_of(origin)] + list(result.waypoints[i:]))
         actions = self._adopt(view, result, swum, len(pending.items) - 1)
         actions += self.mem.set_state(view, FishState.RUNNING, f"plan {self.mem.seq}: {len(pending.waypoints)} waypoints")
         self.replan_if_conflicting(view, f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:.1f} s after planning")
         return actions
 
-    def _heading_to(self, view: ev.VehicleView, waypoints: list[Cell], origin: Point,
-                    via_start: bool) -> tuple[int, float] | None:
-        """Where along the route (`along_route`) a fish that has already passed its second waypoint
-        is, when the vehicle's current mission item says so too; None for a fish that has not."""
-        i, u = along_route(waypoints, origin)
+    def _heading_to(self, view: ev.VehicleView, waypoints: list[Cell], origin: Point, via_start: bool) -> int | None:
+        """The waypoint a fish that has already passed its second one swims to (`along_route`, on the
+        segments up to the vehicle's current mission item); None for a fish that has not."""
         current = view.state.mission_current
-        # the current item is the vehicle's word that it passed the waypoints before it; it may still be
-        # the old mission's for a moment, so it only confirms what the position shows
-        passed = None if current is None else current - (1 if via_start else 0)
-        if i < 2 or passed is None or passed < 2:
+        if current is None:
             return None
-        return (i, u) if passed >= i else (passed, 1.0)
+        # the vehicle swims to its current item: the fish is on a segment up to that one (which item
+        # is the first waypoint's depends on whether the mission goes through it)
+        i, _ = along_route(waypoints, origin, upto=current - (1 if via_start else 0))
+        return None if i < 2 else i
 
     def on_stopped(self, e: ev.Stopped) -> list:
         why, observe_s = e.action.why, e.action.observe_s
@@ -225,12 +225,17 @@ class Voyage:
             # fleet): the fleet must see it stand, not a moving plan re-timed on and on while it waits
             return self._still(e.view, "holding", self.mem.cell(e.view)) + self.mem.set_state(
                 e.view, FishState.HOLDING, f"stopped: {why}")
-        if plan is None or plan.moving or cells_near(self.mem.position(e.view), TRACK_HALFWIDTH_CELLS) <= set(plan.cells):
+        if plan is None or plan.moving:
             return []
-        # the cells held were where the fish was when it decided to stop; on a slow link the mode
-        # change takes a second or more, and the fish stops farther on: hold where it really is
+        # the cells held were where the fish was when it decided to stop and those it could coast
+        # through; on a slow link the mode change takes a second or more: hold where it really is,
+        # whether it stopped farther on or short of the cells ahead it held
+        near, held = set(cells_near(self.mem.position(e.view), TRACK_HALFWIDTH_CELLS)), set(plan.cells)
+        if near <= held and held <= near | {plan.cells[-1]}:
+            return []
         here = self.mem.cell(e.view)
-        self.mem.log.info("stopped past the cells it held: holding at %s", list(here))
+        self.mem.log.info("stopped %s the cells it held: holding at %s", "within" if near <= held else "past",
+                          list(here))
         return self._still(e.view, plan.status, here)
 
     def resume(self, view: ev.VehicleView, items: list[MissionItem]) -> list:
@@ -297,7 +302,8 @@ class Voyage:
         plan = self.mem.plan
         if plan is None or not plan.moving or self.mem.stopped:
             return set()
-        coast_s = self.mem.stop_s() * view.clock_rate
+        # a cell more: the fish is anywhere in its cell, and the band reaches past where it stops
+        coast_s = self.mem.stop_s() * view.clock_rate + self.mem.sec_per_cell
         k = nearest_index(self.mem.cell(view), plan.cells)
         return {c for c, t in zip(plan.cells[k:], plan.times[k:]) if t - plan.times[k] <= coast_s}
 

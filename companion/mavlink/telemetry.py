@@ -85,8 +85,9 @@ class Telemetry:
         return self._state
 
     def update(self, **changes) -> None:
-        self._state = replace(self._state, **changes)
+        # the reader thread and a command's caller (`set_current`) both update: one at a time
         with self._changed:
+            self._state = replace(self._state, **changes)
             self._changed.notify_all()
 
     def wait_until(self, predicate, timeout_s: float) -> bool:
