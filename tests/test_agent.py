@@ -248,9 +248,9 @@ def test_a_fish_whose_replan_would_take_a_cell_of_swimming_stops_first_and_publi
     if not stops_first:
         assert kinds(done) == ["PlanRoute"] and f.core.state == FishState.RUNNING
         return
-    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus", "PlanRoute"]
-    assert done[0].why.startswith("the last replan took 2.0 s (1.6 cells of swimming): stopping first")
-    held = done[1].plan
+    assert kinds(done) == ["PublishPlan", "Stop", "PublishStatus", "PlanRoute"]  # the hold goes out first
+    assert done[1].why.startswith("the last replan took 2.0 s (1.6 cells of swimming): stopping first")
+    held = done[0].plan
     assert (held.status, held.start) == ("holding", (2, 0)) and (2, 0) in held.cells and (2, 1) in held.cells
     assert f.core.state == FishState.HOLDING
     # fish 1 changed its mind meanwhile (the A* planner of this test does not plan round plans)
@@ -284,7 +284,7 @@ def test_a_fish_told_to_stop_holds_the_cells_it_swims_until_the_stop_takes_effec
     f.set_off()  # along row 0, a cell every 1.25 s; its mission start took no time
     f.core.mem.stops_took.extend(stops_took)  # a stop took 2.5 s: two cells more, and one for the margin
     f.t, f.rc = 0.2, (0.5, 0.75)
-    stop, publish = f.core.voyage.stop_and_hold(f.view(), "test", FishState.HOLDING)[:2]
+    publish, stop = f.core.voyage.stop_and_hold(f.view(), "test", FishState.HOLDING)[:2]
     assert (type(stop), publish.plan.status, set(publish.plan.cells)) == (ev.Stop, "holding", held)
 
 
@@ -320,7 +320,7 @@ def test_after_the_upload_a_plan_the_route_was_made_round_does_not_keep_the_fish
 def test_a_fish_that_stops_farther_on_than_the_cells_it_held_holds_where_it_really_stopped(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
     f.t, f.rc = 0.2, (2.5, 0.5)
-    stop, held = f.core.voyage.stop_and_hold(f.view(), "the bus is lost", FishState.BUS_LOST)[:2]
+    held, stop = f.core.voyage.stop_and_hold(f.view(), "the bus is lost", FishState.BUS_LOST)[:2]
     assert held.plan.cells == ((2, 1), (2, 0))  # and the next cell, which it may coast into
     f.rc = (2.5, 2.5)  # the mode change took a second on a slow link: it stopped two cells on
     done = f.core.handle(ev.Stopped(f.view(), stop, None))
@@ -332,7 +332,7 @@ def test_a_fish_that_stops_short_of_the_cells_it_held_ahead_holds_only_where_it_
     f = fish_2_after_fish_1(tmp_path)
     f.core.mem.stops_took.append(2.0)  # a slow link: it holds the cells it may coast through
     f.t, f.rc = 0.2, (2.5, 0.5)
-    stop, held = f.core.voyage.stop_and_hold(f.view(), "the bus is lost", FishState.BUS_LOST)[:2]
+    held, stop = f.core.voyage.stop_and_hold(f.view(), "the bus is lost", FishState.BUS_LOST)[:2]
     assert held.plan.cells == ((2, 1), (2, 2), (2, 0))  # 2 s and a cell: 2.6 cells of travel
     done = f.core.handle(ev.Stopped(f.view(), stop, None))  # this mode change went through at once
     assert [(a.plan.status, a.plan.cells) for a in done] == [("holding", ((2, 0),))]
@@ -393,9 +393,9 @@ def test_no_path_holds_the_fish_and_publishes_where_it_stands(tmp_path):
     grid[:, 5] = True  # a wall across the water
     no_path = plan_path(grid, (0, 0), (0, 9), algorithm="astar")
     done = f.run(f.core.handle(ev.Planned(f.view(), route.start, no_path, True)))
-    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus"]
-    assert done[0] == ev.Stop("no path to goal", None)
-    held = done[1].plan
+    assert kinds(done) == ["PublishPlan", "Stop", "PublishStatus"]
+    assert done[1] == ev.Stop("no path to goal", None)
+    held = done[0].plan
     assert (held.status, held.cells, held.times) == ("no_path", ((1, 0), (0, 0)), (T0, T0))
     assert f.core.state == FishState.HOLDING and f.core.mem.stopped
     assert f.core.mem.observe_until == 0.0  # a holding fish replans when the map changes, not after a watch

@@ -103,8 +103,10 @@ def test_a_fish_that_loses_the_bus_near_another_holds_and_replans_only_when_it_i
     assert f.run(f.handle(ev.BusCheck, {2: 100.0})) == []  # 3.0 s: not more than bus_timeout_s
     f.t, f.rc = 3.1, (0.5, 3.0)
     done = f.run(f.handle(ev.BusCheck, {2: 100.0}))
-    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus"]
-    assert (done[1].plan.status, done[2].state) == ("holding", "bus_lost")
+    # the hold (where it is and the cell ahead it may coast into), the stop, the hold where it stopped
+    assert kinds(done) == ["PublishPlan", "Stop", "PublishPlan", "PublishStatus"]
+    assert [done[i].plan.cells for i in (0, 2)] == [((0, 2), (0, 4), (0, 3)), ((0, 2), (0, 3))]
+    assert (done[2].plan.status, done[3].state) == ("holding", "bus_lost")
     f.t = 10.0
     assert kinds(f.run(f.handle(ev.ClockTick))) == []  # no replan while the bus is lost
     done = f.run(f.handle(ev.BusCheck, {2: 109.9}))  # heard again

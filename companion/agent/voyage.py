@@ -307,14 +307,17 @@ class Voyage:
         k = nearest_index(self.mem.cell(view), plan.cells)
         return {c for c, t in zip(plan.cells[k:], plan.times[k:]) if t - plan.times[k] <= coast_s}
 
+    # The hold goes out before the stop: the mode change may take seconds on a slow link, and the
+    # fleet must know meanwhile where the fish may come to rest; the hold again where it did follows it.
+
     def _hold(self, view: ev.VehicleView, cell: Cell, why: str) -> list:
-        return [ev.Stop(why, None)] + self._still(view, "no_path", cell, coast=True) + self.mem.set_state(
+        return self._still(view, "no_path", cell, coast=True) + [ev.Stop(why, None)] + self.mem.set_state(
             view, FishState.HOLDING, f"{why}: holding at {list(cell)}, status no_path")
 
     def stop_and_hold(self, view: ev.VehicleView, why: str, state: FishState) -> list:
-        """Stop (POSHOLD) and publish a plan that holds the cells where the fish is and those it swims
-        until it stops (status "holding")."""
-        return [ev.Stop(why, None)] + self._still(view, "holding", self.mem.cell(view), coast=True) + \
+        """Publish a plan that holds the cells where the fish is and those it swims until it stops
+        (status "holding"), and stop (POSHOLD)."""
+        return self._still(view, "holding", self.mem.cell(view), coast=True) + [ev.Stop(why, None)] + \
             self.mem.set_state(view, state, why)
 
     def reached(self, view: ev.VehicleView) -> list:
