@@ -234,6 +234,27 @@ def test_a_conflict_with_a_higher_priority_plan_is_replanned_before_it_happens(t
     assert kinds(done)[:1] == ["PlanRoute"] and done[0].respected == (crossing,)
 
 
+def test_a_plan_heard_after_its_fish_replanned_again_is_checked_as_that_fish_plans_now(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    old = Plan("t", 1, 7, T0, "planned", (0, 9), (9, 9), tuple((r, 9) for r in range(10)),
+               tuple(T0 + 1.25 * r for r in range(10)))  # clear of row 2 until fish 2 is at its goal
+    crossing = dataclasses.replace(old, seq=8, start=(0, 4), goal=(9, 4), cells=tuple((r, 4) for r in range(10)))
+    f.fleet.update_plan(old)
+    f.fleet.update_plan(crossing)  # fish 1 replanned before fish 2 read its plan 7
+    assert f.run(f.handle(ev.PlanHeard, old)) == []
+    assert f.core.mem.replan.reason == f"vertex conflict with fish 1 at [2, 4] t={T0 + 5.0:.1f}"
+
+
+def test_a_conflict_in_the_cells_the_fish_stands_in_does_not_make_it_replan_after_setting_off(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.core.mem.replan.due = None
+    # fish 1 comes down column 0 into [2, 0], where fish 2 still is, and on down past it
+    f.fleet.update_plan(Plan("t", 1, 7, T0, "planned", (0, 0), (9, 0), tuple((r, 0) for r in range(10)),
+                             tuple(T0 + 1.25 * r for r in range(10))))
+    f.core.voyage.replan_if_conflicting(f.view(), "set off")
+    assert f.core.mem.replan.due is None
+
+
 @pytest.mark.parametrize("upload_s, stops_first", [(0.05, False), (2.0, True)])
 def test_a_fish_whose_replan_would_take_a_cell_of_swimming_stops_first_and_publishes_where_it_waits(
         tmp_path, upload_s, stops_first):

@@ -201,8 +201,10 @@ class Hazards:
         return []
 
     def _check_conflict(self, view: ev.VehicleView, other: bus.Plan) -> list:
-        if other != self.fleet.latest_plan(other.fish):
-            return []  # a newer plan of that fish is in already
+        # against that fish's latest plan: one that replans every few tenths of a second must not have
+        # each of its plans skipped because the next is in by the time this one is read
+        latest = self.fleet.latest_plan(other.fish)
+        other = latest if latest is not None and latest.seq > other.seq else other
         bound = self.fleet.binding(self.mem.fish.id, self.mem.plan, other, self.mem.commit_until(view.fleet_s), view.mono_s)
         return [] if bound is None else self.react_to(view, bound)
 

@@ -278,8 +278,15 @@ class Voyage:
 
     def replan_if_conflicting(self, view: ev.VehicleView, why: str) -> None:
         """After this fish published a plan re-timed, or set off from where it really is: replan if that
-        conflicts with what binds it (`FleetState.binding`)."""
-        c = self.fleet.first_binding_conflict(self.mem.fish.id, self.mem.plan, self.mem.commit_until(view.fleet_s),
+        conflicts with what binds it (`FleetState.binding`) beyond the cells it stands in (a replan
+        from here cannot avoid those: replanning for them only made it replan again and again, while
+        the fish whose plan it runs into sees this one's cells committed and gives way)."""
+        plan, here = self.mem.plan, cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS)
+        k = 0
+        while k + 1 < len(plan.cells) and plan.cells[k] in here:
+            k += 1
+        ahead = dataclasses.replace(plan, cells=plan.cells[k:], times=plan.times[k:])
+        c = self.fleet.first_binding_conflict(self.mem.fish.id, ahead, self.mem.commit_until(view.fleet_s),
                                               check_margin(self.mem.margin_s), view.mono_s)
         if c is not None:
             self.mem.replan.request_for_conflict(f"{why}: {c}", c.t, view.mono_s)
