@@ -71,7 +71,7 @@ def along_route(waypoints: list[Cell], p: Point, upto: int | None = None) -> tup
     waypoint it swims to (at least 1) and the share of that segment behind it, on the nearest
     segment (the first of equally near ones) of those that end at ``upto`` at the latest.
 
-    >>> along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.4)), along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.4), 1)
+    >>> along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.5)), along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.5), 1)
     ((2, 0.25), (1, 1.0))
     """
     best = (math.inf, 1, 0.0)
