@@ -54,8 +54,8 @@ class Schedule:
             return _outside(now, stops[0][1], stops[0][2])
         while self.k + 2 < len(stops) and (
                 _fraction(pos, stops[self.k][0], stops[self.k + 1][0]) >= 1.0
-                or _distance(pos, stops[self.k + 1][0], stops[self.k + 2][0])
-                < _distance(pos, stops[self.k][0], stops[self.k + 1][0])):
+                or segment_distance(pos, stops[self.k + 1][0], stops[self.k + 2][0])
+                < segment_distance(pos, stops[self.k][0], stops[self.k + 1][0])):
             self.k += 1
         (a, _, dep_a), (b, arr_b, dep_b) = stops[self.k], stops[self.k + 1]
         u = min(max(_fraction(pos, a, b), 0.0), 1.0)
@@ -80,7 +80,7 @@ def _fraction(p: Point, a: Point, b: Point) -> float:
     return ((p[0] - a[0]) * dr + (p[1] - a[1]) * dc) / length2
 
 
-def _distance(p: Point, a: Point, b: Point) -> float:
+def segment_distance(p: Point, a: Point, b: Point) -> float:
     """Distance from p to the segment a -> b."""
     u = min(max(_fraction(p, a, b), 0.0), 1.0)
     return math.hypot(p[0] - (a[0] + u * (b[0] - a[0])), p[1] - (a[1] + u * (b[1] - a[1])))

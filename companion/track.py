@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 from companion.grid import Cell, Point, band_cells, cell_of, centre
+from companion.schedule import segment_distance
 
 Stop = tuple[Point, float, float]  # a point the fish swims through (row, col), its arrival and departure
 
@@ -66,24 +67,20 @@ def stops(waypoints: list[Cell], first: dict[Cell, float], last: dict[Cell, floa
     return [(origin, t, t)] + (out if via_start or len(out) == 1 else out[1:])
 
 
-def along_route(waypoints: list[Cell], p: Point, upto: int | None = None) -> tuple[int, float]:
-    """Where a fish at ``p`` is along the segments between the waypoints' centres: the index of the
-    waypoint it swims to (at least 1) and the share of that segment behind it, on the nearest
-    segment (the first of equally near ones) of those that end at ``upto`` at the latest.
+def along_route(waypoints: list[Cell], p: Point, upto: int | None = None) -> int:
+    """The index of the waypoint a fish at ``p`` swims to (at least 1): the end of the segment
+    between waypoint centres nearest to it (the first of equally near ones), of those that end at
+    ``upto`` at the latest.
 
     >>> along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.5)), along_route([(0, 0), (0, 4), (4, 4)], (1.5, 4.5), 1)
-    ((2, 0.25), (1, 1.0))
+    (2, 1)
     """
-    best = (math.inf, 1, 0.0)
+    best, nearest = 1, math.inf
     for i in range(1, len(waypoints) if upto is None else min(upto + 1, len(waypoints))):
-        a, b = centre(waypoints[i - 1]), centre(waypoints[i])
-        dr, dc = b[0] - a[0], b[1] - a[1]
-        length2 = dr * dr + dc * dc or 1.0
-        u = min(max(((p[0] - a[0]) * dr + (p[1] - a[1]) * dc) / length2, 0.0), 1.0)
-        d = math.dist(p, (a[0] + u * dr, a[1] + u * dc))
-        if d < best[0] - 1e-9:
-            best = (d, i, u)
-    return best[1], best[2]
+        d = segment_distance(p, centre(waypoints[i - 1]), centre(waypoints[i]))
+        if d < nearest - 1e-9:
+            best, nearest = i, d
+    return best
 
 
 def timed_track(route: list[Stop]) -> tuple[list[Cell], list[float]]:

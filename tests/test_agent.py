@@ -309,12 +309,18 @@ def test_a_fish_told_to_stop_holds_the_cells_it_swims_until_the_stop_takes_effec
     assert (type(stop), publish.plan.status, set(publish.plan.cells)) == (ev.Stop, "holding", held)
 
 
-def test_a_fish_that_stopped_on_the_new_way_during_the_upload_keeps_the_fish_from_starting(tmp_path):
-    f = fish_2_after_fish_1(tmp_path)
+def replan_to_upload(f: Fish) -> tuple[ev.PlanRoute, ev.Upload]:
+    """At 0.2 s, a replan of the fish: its route, and the upload of what the planner made of it."""
     f.t = 0.2
     f.core.mem.replan.request("test", f.view().mono_s, delay_s=0.0)
     route = f.core.handle(ev.ClockTick(f.view()))[-1]
     (upload,) = f.core.handle(f.outcome(route))
+    return route, upload
+
+
+def test_a_fish_that_stopped_on_the_new_way_during_the_upload_keeps_the_fish_from_starting(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    _, upload = replan_to_upload(f)
     # fish 1 stops right on the new way while the upload runs
     f.fleet.update_plan(Plan("t", 1, 9, T0, "holding", (2, 2), (0, 9), ((2, 2),), (T0,)))
     f.t = 2.0
@@ -329,11 +335,8 @@ def test_after_the_upload_a_plan_the_route_was_made_round_does_not_keep_the_fish
     crossing = Plan("t", 1, 7, T0, "planned", (0, 4), (9, 4), tuple((r, 4) for r in range(10)),
                     tuple(T0 + 1.25 * r for r in range(10)))
     f.fleet.update_plan(crossing)
-    f.t = 0.2
-    f.core.mem.replan.request("test", f.view().mono_s, delay_s=0.0)
-    route = f.core.handle(ev.ClockTick(f.view()))[-1]
+    route, upload = replan_to_upload(f)  # this test's A* runs into the crossing anyway
     assert route.respected == (crossing,)
-    (upload,) = f.core.handle(f.outcome(route))  # this test's A* runs into the crossing anyway
     f.t = 0.4
     assert kinds(f.core.handle(f.outcome(upload))) == ["StartMission"]  # the check after setting off replans
 
@@ -646,10 +649,7 @@ def test_a_holding_fish_whose_goal_was_another_fishs_echo_replans_when_that_fish
 
 def test_after_the_upload_a_conflict_where_the_fish_stands_does_not_keep_it_from_starting(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
-    f.t = 0.2
-    f.core.mem.replan.request("test", f.view().mono_s, delay_s=0.0)
-    route = f.core.handle(ev.ClockTick(f.view()))[-1]
-    (upload,) = f.core.handle(f.outcome(route))
+    _, upload = replan_to_upload(f)
     # a new plan of fish 1 passes the cell fish 2 stands in, now: not starting would not avoid it
     f.fleet.update_plan(Plan("t", 1, 9, T0, "planned", (1, 0), (3, 0), ((1, 0), (2, 0), (3, 0)),
                              (T0, T0 + 0.2, T0 + 1.45)))

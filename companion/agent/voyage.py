@@ -203,7 +203,7 @@ class Voyage:
             return None
         # the vehicle swims to its current item: the fish is on a segment up to that one (which item
         # is the first waypoint's depends on whether the mission goes through it)
-        i, _ = along_route(waypoints, origin, upto=current - (1 if via_start else 0))
+        i = along_route(waypoints, origin, upto=current - (1 if via_start else 0))
         return None if i < 2 else i
 
     def on_stopped(self, e: ev.Stopped) -> list:
