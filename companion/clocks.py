@@ -49,21 +49,27 @@ class ClockOffsets:
 
     def __init__(self) -> None:
         self._samples: dict[int, deque[float]] = {}
+        # each fish's median, kept as its samples arrive: a fleet of 64 hears 126 poses a second, and
+        # every fish reads all the offsets (`offsets`)
+        self._offsets: dict[int, float] = {}
 
     def add(self, fish: int, stamp_s: float, arrival_s: float) -> None:
         """One pose of ``fish``: its stamp (its clock) and when it arrived (this fish's clock)."""
-        self._samples.setdefault(fish, deque(maxlen=WINDOW)).append(stamp_s - arrival_s)
+        s = self._samples.setdefault(fish, deque(maxlen=WINDOW))
+        s.append(stamp_s - arrival_s)
+        if len(s) >= MIN_SAMPLES:
+            self._offsets[fish] = statistics.median(s)
 
     def offset(self, fish: int) -> float | None:
-        s = self._samples.get(fish)
-        return statistics.median(s) if s is not None and len(s) >= MIN_SAMPLES else None
+        return self._offsets.get(fish)
 
     def offsets(self) -> dict[int, float]:
-        return {f: o for f in self._samples if (o := self.offset(f)) is not None}
+        return dict(self._offsets)
 
     def forget(self, fish: int) -> None:
         """Start ``fish``'s estimate over (its vehicle restarted, or this one's clock jumped)."""
         self._samples.pop(fish, None)
+        self._offsets.pop(fish, None)
 
 
 def own_offset(offsets: dict[int, float]) -> float | None:

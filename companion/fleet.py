@@ -45,6 +45,7 @@ The rules, each with the hazard it prevents:
 from __future__ import annotations
 
 import bisect
+import collections
 import dataclasses
 import math
 import threading
@@ -63,6 +64,12 @@ COMMIT_CELLS = 2.0
 # margin: a fish that sets off 0.2 s late, or a neighbour re-timed by a second, must not start a
 # fleet-wide cascade of replans (which then hits the rate limit and defers the replans that matter).
 CONFLICT_TOLERANCE = 0.6
+# The cells within this many of another fish's cells of the last `TRAIL_S` (monotonic s) are its
+# own echoes, not obstacles: a remote fish's pose is up to half a second old, and in a busy process a
+# ping is read up to seconds after it was taken, when the fish it saw has swum on. The cells a fish has
+# just swum through are water anyway.
+AROUND_CELLS = 2
+TRAIL_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -163,6 +170,33 @@ def outranks(a_priority: int, a_id: int, b_priority: int, b_id: int) -> bool:
     return (a_priority, a_id) < (b_priority, b_id)
 
 
+class Around:
+    """The cells within `AROUND_CELLS` of the trail of any fish but one (a container, read without the lock).
+
+    ``cover`` counts, for each cell, the trail cells within `AROUND_CELLS` of
+    it; the asking fish's own count round its ``trail`` is taken off. Kept as
+    poses arrive (`FleetState.update_pose`): each fish's sonar asks on every
+    ping, and building the set anew took 63 x 25 cells each time with 64 fish.
+
+    >>> a = Around({(0, 0): 1, (0, 3): 2}, trail=[(0, 1)])
+    >>> (0, 0) in a, (0, 3) in a, (5, 5) in a
+    (False, True, False)
+    """
+
+    __slots__ = ("cover", "trail")
+
+    def __init__(self, cover: dict[Cell, int], trail: list[Cell]):
+        self.cover, self.trail = cover, trail
+
+    def __contains__(self, cell: Cell) -> bool:
+        n = self.cover.get(cell, 0)
+        r, c = cell
+        for tr, tc in self.trail:
+            if n and abs(r - tr) <= AROUND_CELLS and abs(c - tc) <= AROUND_CELLS:
+                n -= 1
+        return n > 0
+
+
 @dataclass
 class Peer:
     """What this process knows of one fish (local or remote)."""
@@ -195,6 +229,8 @@ class FleetState:
         self.peers: dict[int, Peer] = {}
         self.stale = 0
         self._slack: dict[tuple[int, int], float] = {}  # (fish, other) -> seconds other's clock disagrees with fish's
+        self._cover: dict[Cell, int] = {}  # `Around`
+        self._trails: dict[int, collections.deque[tuple[float, Cell]]] = {}  # fish -> (entered, cell), oldest first
 
     def priority(self, fish: int) -> int:
         return self._priorities.get(fish, fish)
@@ -239,12 +275,38 @@ class FleetState:
             peer = self.peers.get(fish)
             return None if peer is None else peer.pose
 
-    def update_pose(self, pose: dict) -> None:
+    def update_pose(self, pose: dict, now: float | None = None) -> None:
+        """The fish's latest pose; ``now`` (monotonic, default the clock's) moves its trail (`Around`)."""
         peer = self.peers.get(pose["fish"])
         if peer is None:
             with self._lock:
                 peer = self._peer(pose["fish"])
         peer.pose = pose
+        self._follow(pose["fish"], (pose["row"], pose["col"]), now if now is not None else time.monotonic())
+
+    def _follow(self, fish: int, cell: Cell, now: float) -> None:
+        """Move ``fish``'s trail on to ``cell`` at ``now``; its cells left more than `TRAIL_S` ago drop off."""
+        trail = self._trails.get(fish)
+        if trail is not None and trail[-1][1] == cell and (len(trail) < 2 or trail[1][0] >= now - TRAIL_S):
+            return  # nothing to do, without the lock (every local fish, every tick)
+        with self._lock:
+            trail = self._trails.setdefault(fish, collections.deque())
+            if not trail or trail[-1][1] != cell:
+                trail.append((now, cell))
+                self._count(cell, +1)
+            while len(trail) > 1 and trail[1][0] < now - TRAIL_S:
+                self._count(trail.popleft()[1], -1)
+
+    def _count(self, cell: Cell, step: int) -> None:
+        """Count the cells round ``cell`` once more (+1) or once less (-1) in the cover (lock held)."""
+        n, cover = AROUND_CELLS, self._cover
+        for r in range(cell[0] - n, cell[0] + n + 1):
+            for c in range(cell[1] - n, cell[1] + n + 1):
+                left = cover.get((r, c), 0) + step
+                if left:
+                    cover[(r, c)] = left
+                else:
+                    del cover[(r, c)]
 
     def set_alive(self, fish: int, alive: bool, now: float | None = None) -> None:
         with self._lock:
@@ -297,9 +359,10 @@ class FleetState:
             return plan
         return None if commit_until is None else committed(plan, commit_until + plan.react_s)
 
-    def positions(self, exclude: int) -> list[Cell]:
-        """Last known cells of the other fish (their sonar echoes are not obstacles)."""
-        return [(p.pose["row"], p.pose["col"]) for p in self._all() if p.fish != exclude and p.pose is not None]
+    def around_others(self, fish: int) -> Around:
+        """The cells round the other fish's trails (their sonar echoes are not obstacles)."""
+        trail = self._trails.get(fish)
+        return Around(self._cover, [] if trail is None else [c for _, c in list(trail)])
 
     # ---- the rules between one fish's plan and the others' -----------------
 

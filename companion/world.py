@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Container
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -387,9 +388,10 @@ class WorldView:
         rr, cc = np.nonzero(self._blocked & ~self.chart)
         return set(zip(rr.tolist(), cc.tolist()))
 
-    def integrate(self, scan: Scan, north_m: float, east_m: float, ignore: set[Cell] = frozenset(),
+    def integrate(self, scan: Scan, north_m: float, east_m: float, ignore: Container[Cell] = frozenset(),
                   now: float = 0.0) -> Change:
-        """Add one scan taken at (north, east); ``ignore`` holds cells to leave alone (other fish)."""
+        """Add one scan taken at (north, east); ``ignore`` holds cells to leave alone (other fish).
+        The cell the fish is in is never marked: its own beams start there."""
         row, col = self.spec.ne_to_rc(north_m, east_m)
         own = (math.floor(row), math.floor(col))
         delta: dict[Cell, float] = {}
@@ -406,7 +408,7 @@ class WorldView:
                 end = self._hit_cell(row, col, bearing, hit_at)
                 if end is not None and end != own:
                     delta[end] = HIT
-        return self._apply(delta, ignore | {own}, now)
+        return self._apply(delta, ignore, now)
 
     def _hit_cell(self, row: float, col: float, bearing_deg: float, dist_cells: float) -> Cell | None:
         """The cell a return came from; None when a charted cell explains it.

@@ -5,7 +5,7 @@ import json
 import math
 
 from companion.bus import Plan
-from companion.fleet import FleetState, committed, first_conflict, occupancy, outranks
+from companion.fleet import TRAIL_S, FleetState, committed, first_conflict, occupancy, outranks
 from companion.track import stops, timed_track
 
 
@@ -137,11 +137,26 @@ def test_lost_fish_is_released_after_release_after_s():
     assert fs.plans_to_respect(2, now_mono=1000.0) == [p1]
 
 
-def test_positions_exclude_the_asking_fish():
+def test_the_cells_round_other_fish_leave_out_the_asking_fish_and_follow_the_fish_for_a_while():
     fs = FleetState({}, release_after_s=30.0)
-    fs.update_pose({"fish": 1, "row": 3, "col": 4})
-    fs.update_pose({"fish": 2, "row": 5, "col": 6})
-    assert fs.positions(exclude=1) == [(5, 6)]
+    fs.update_pose({"fish": 1, "row": 3, "col": 4}, now=100.0)
+    fs.update_pose({"fish": 2, "row": 5, "col": 6}, now=100.0)
+    cells = {(r, c) for r in range(-5, 15) for c in range(-5, 15)}
+
+    def square(r, c):
+        return {(r + dr, c + dc) for dr in range(-2, 3) for dc in range(-2, 3)}
+
+    assert {c for c in cells if c in fs.around_others(1)} == square(5, 6)
+    assert {c for c in cells if c in fs.around_others(3)} == square(5, 6) | square(3, 4)
+    # it moved on: its old cells are still its own (a ping read late saw it there) ...
+    fs.update_pose({"fish": 2, "row": 10, "col": 10}, now=101.0)
+    fs.update_pose({"fish": 1, "row": 3, "col": 4}, now=101.0)
+    assert {c for c in cells if c in fs.around_others(1)} == square(5, 6) | square(10, 10)
+    # ... until it left them TRAIL_S ago; fish 1's own trail is never left out, though fish 2 was there
+    fs.update_pose({"fish": 2, "row": 10, "col": 10}, now=101.0 + TRAIL_S + 0.1)
+    assert {c for c in cells if c in fs.around_others(1)} == square(10, 10)
+    fs.update_pose({"fish": 1, "row": 9, "col": 9}, now=101.0 + TRAIL_S + 0.1)
+    assert {c for c in cells if c in fs.around_others(2)} == square(3, 4) | square(9, 9)
 
 
 def test_a_companion_serving_some_fish_ranks_the_others_by_the_fleet_config(tmp_path):

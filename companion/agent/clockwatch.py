@@ -20,6 +20,9 @@ from companion.clocks import DISAGREE_SHARE, ClockOffsets, disagrees, own_offset
 from companion.fleet import FleetState
 
 SLACK_STEP_S = 0.25  # the widened margin follows the offset in steps of this much, rounded up
+# This fish's own offset (the median over the fleet) is weighed this often (monotonic s), not on every
+# pose: a fleet of 64 hears 126 poses a second, and the majority moves no faster than its window.
+OWN_CHECK_S = 1.0
 
 
 class ClockWatch:
@@ -31,6 +34,7 @@ class ClockWatch:
         self.slack: dict[int, float] = {}  # fish -> widened margin (s) for the fish that disagree
         self.own: float | None = None  # this clock's offset to the fleet's
         self.own_off = False
+        self._own_at = -math.inf  # monotonic: when the own offset was last weighed
 
     def on_pose_heard(self, e: ev.PoseHeard) -> list:
         view, pose = e.view, e.pose
@@ -42,7 +46,11 @@ class ClockWatch:
         offset = self.offsets.offset(fish)
         if offset is None:
             return []
-        return self._own(view) + self._peer(view, fish, offset)
+        own = []
+        if view.mono_s - self._own_at >= OWN_CHECK_S:
+            self._own_at = view.mono_s
+            own = self._own(view)
+        return own + self._peer(view, fish, offset)
 
     def _peer(self, view: ev.VehicleView, fish: int, offset: float) -> list:
         margin = self.mem.margin_s

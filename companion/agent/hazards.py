@@ -48,18 +48,8 @@ class Hazards:
     def __init__(self, cfg: FleetConfig, mem: FishMemory, world: WorldView, fleet: FleetState):
         self.cfg, self.mem, self.world, self.fleet = cfg, mem, world, fleet
 
-    def _ignore_cells(self) -> set[Cell]:
-        """Cells around the other fish: their echoes are fish, not obstacles.
-
-        Two cells each way: a remote fish's pose is up to half a second old.
-        """
-        out = set()
-        for r, c in self.fleet.positions(exclude=self.mem.fish.id):
-            out.update((r + dr, c + dc) for dr in range(-2, 3) for dc in range(-2, 3))
-        return out
-
     def on_sonar(self, e: ev.SonarReadings) -> list:
-        ignore = None
+        ignore = self.fleet.around_others(self.mem.fish.id)  # their echoes are fish, not obstacles
         total = Change()
         for reading in e.readings:
             if reading.position is not None and not self.mem.position_check.believes(reading.position, e.view.clock_rate):
@@ -74,8 +64,6 @@ class Hazards:
             except SkippedScan:
                 self.mem.sonar_skipped += 1  # before the first pose, or turning too fast: not bad input
                 continue
-            if ignore is None:
-                ignore = self._ignore_cells()
             ch = self.world.integrate(scan, n, east, ignore, now=e.view.fleet_s)
             total.blocked |= ch.blocked
             total.cleared |= ch.cleared

@@ -60,7 +60,7 @@ def rounds_per_s(cls, fish: int, seconds: float) -> float:
                 if p == fs.latest_plan(p.fish):
                     fs.binding(me, None, p, 1002.5, now_mono=0.0)
             fs.update_pose({"fish": me, "row": 0, "col": 0})
-            fs.positions(me)
+            (0, 1) in fs.around_others(me)
             n += 1
         counts[k] = n
 
