@@ -134,6 +134,8 @@ def reservations_for(plans: Iterable[Plan], t0: float, sec_per_cell: float, marg
 
 def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
     """The earliest conflict between two timed plans, or None."""
+    if set(mine.cells).isdisjoint(other.cells):
+        return None  # a vertex conflict and a swap both need a cell in common; most pairs have none
     occ = {}
     for cell, lo, hi in occupancy(other, margin_s):
         occ.setdefault(cell, []).append((lo, hi))

@@ -57,9 +57,9 @@ goal = [2, 9]
 class Fish:
     """One core and the vehicle it decides for, on a fake clock (both clocks advance together)."""
 
-    def __init__(self, tmp_path, fish_id=1, chart=None):
+    def __init__(self, tmp_path, fish_id=1, chart=None, fleet_toml=FLEET):
         path = tmp_path / "fleet.toml"
-        path.write_text(FLEET)
+        path.write_text(fleet_toml)
         self.cfg = load_fleet(path)
         self.fleet = FleetState({f.id: f.priority for f in self.cfg.fish}, release_after_s=30.0)
         self.core = FishCore(self.cfg, self.cfg.fish[fish_id - 1], chart, self.fleet, seq=100)
@@ -215,6 +215,22 @@ def fish_2_after_fish_1(tmp_path) -> Fish:
     f.fleet.update_plan(Plan("t", 1, 1, T0, "reached", (0, 9), (0, 9), ((0, 9),), (T0,)))
     assert kinds(f.run(f.handle(ev.ClockTick)))[:1] == ["PlanRoute"]
     return f
+
+
+def test_a_fish_waits_for_the_fish_ahead_as_long_as_they_keep_getting_going(tmp_path):
+    three = FLEET + '[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:3"\ngoal = [4, 9]\n'
+    f = Fish(tmp_path, fish_id=3, fleet_toml=three)
+    f.rc = (4.5, 0.5)
+    for ahead in (1, 2):
+        f.fleet.set_alive(ahead, True)  # both up, neither planned yet
+    assert f.set_off() == []
+    f.t = 20.0  # past the first 15 s, fish 1 gets going: fish 3 waits another 15 s for fish 2, which is up
+    f.fleet.update_plan(Plan("t", 1, 1, T0 + 20.0, "reached", (0, 9), (0, 9), ((0, 9),), (T0 + 20.0,)))
+    assert f.run(f.handle(ev.ClockTick)) == []
+    f.t = 34.9  # (without fish 1 getting going, 30 s would have been all)
+    assert f.run(f.handle(ev.ClockTick)) == []
+    f.t = 35.1  # 15 s since the last fish ahead got going: fish 2 is not waited for any longer
+    assert kinds(f.run(f.handle(ev.ClockTick)))[:1] == ["PlanRoute"]
 
 
 def test_a_conflict_with_a_higher_priority_plan_is_replanned_before_it_happens(tmp_path):
@@ -391,6 +407,41 @@ def test_a_fish_that_stopped_right_ahead_stops_this_one_at_once(tmp_path):
     assert done[0] == ev.Stop("fish 1 no_path at [2, 1], 1.2 s ahead", 0.0)
     assert (done[1].plan.status, done[1].plan.cells) == ("holding", ((2, 0),))
     assert f.core.mem.replan.due == pytest.approx(100.1) and f.core.mem.replan.urgent_at == -math.inf
+
+
+@pytest.mark.parametrize("took, stops", [((0.5, 1.0, 0.5), True), ((0.1, 0.1, 0.1), False)])
+def test_a_moving_fish_in_the_way_sooner_than_a_new_course_stops_this_one_first(tmp_path, took, stops):
+    f = fish_2_after_fish_1(tmp_path)
+    plan_s, upload_s, start_s = took
+    f.core.mem.took.update(plan=plan_s, upload=upload_s, start=start_s)
+    f.t, f.rc = 0.1, (2.5, 0.6)
+    # fish 1 (it outranks fish 2) comes down column 2 and is in [2, 2] over [0, 1.25] s; fish 2 enters
+    # it at 2.5 s, closer than 0.6 of the 3 s margin: 2.4 s from now. A new course takes the debounce,
+    # planning, upload and start, and a cell (1.25 s) more: 3.35 s on a loaded machine, 1.65 s on a quiet one
+    crossing = Plan("t", 1, 7, T0, "planned", (0, 2), (9, 2), tuple((r, 2) for r in range(10)),
+                    tuple(T0 - 2.5 + 1.25 * r for r in range(10)))
+    f.fleet.update_plan(crossing)
+    done = f.run(f.handle(ev.PlanHeard, crossing))
+    if not stops:
+        assert done == [] and f.core.mem.replan.reason == f"vertex conflict with fish 1 at [2, 2] t={T0 + 2.5:.1f}"
+        return
+    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus"]
+    assert done[0].why == "fish 1 planned at [2, 2], 2.4 s ahead"
+    assert done[1].plan.status == "holding"
+    assert f.core.mem.replan.due == pytest.approx(100.1) and f.core.mem.replan.urgent_at == -math.inf
+
+
+def test_how_late_a_fish_hears_plans_is_part_of_its_reaction_time(tmp_path):
+    f = Fish(tmp_path)
+    f.set_off()
+    f.core.mem.took.update(plan=0.2, upload=0.3, start=0.4)
+    for age in (0.5, 1.5, 0.2, 3.0, 12.0, -1.0):  # 12 s and -1 s are clocks that disagree: left out
+        heard = Plan("t", 2, 7, T0 + f.t - age, "planned", (2, 0), (2, 9), ((2, 0),), (T0,))
+        f.run(f.core.handle(ev.PlanHeard(f.view(), heard, fresh=True)))
+    f.run(f.core.handle(ev.PlanHeard(f.view(), dataclasses.replace(heard, stamp=T0 - 5.0))))  # not heard now
+    assert list(f.core.mem.heard_late) == pytest.approx([0.5, 1.5, 0.2, 3.0])
+    # the 90th percentile of those, then the debounce, planning, upload and start
+    assert f.core.mem.react_s(1.0) == pytest.approx(1.5 + 0.1 + 0.2 + 0.3 + 0.4)
 
 
 def test_link_lost_and_back(tmp_path):

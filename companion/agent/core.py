@@ -48,7 +48,9 @@ PLAN_REPEAT_S = 2.0
 STATUS_PERIOD_S = 5.0
 REACHED_RADIUS_CELLS = 0.5
 # The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
-# at most this long (monotonic seconds): a fish that is offline does not keep the fleet in port.
+# at most this long (monotonic seconds), then for those that are up as long as one more of them gets
+# going in this long: a fish that is offline does not keep the fleet in port, and 64 fish that set
+# off one after the other, seconds apart on a loaded machine, still set off in order.
 START_WAIT_S = 15.0
 RESUME_DOWNLOAD_S = 10.0
 # A fish more than this share of the safety margin late or early (measured on its waypoint
@@ -76,6 +78,8 @@ class FishCore:
         self.clockwatch = ClockWatch(self.mem, fleet, self.hazards)
         self._before_lost = FishState.CONNECTING
         self.start_by: float | None = None  # monotonic: waiting to plan the first route until then at most
+        self._ahead = math.inf  # how many fish ahead had no first plan at the last check
+        self._got_going = -math.inf  # monotonic: when one more of them last published its first plan
         h, v = self.hazards, self.voyage
         self._handlers = {
             ev.HeartbeatHeard: self._on_heartbeat, ev.PositionValid: self._on_position_valid,
@@ -135,6 +139,7 @@ class FishCore:
     def _wait_to_start(self, view: ev.VehicleView) -> list:
         self.start_by = view.mono_s + START_WAIT_S
         waiting = self.fleet.waiting_for(self.mem.fish.id)
+        self._ahead, self._got_going = len(waiting), -math.inf
         if waiting:
             self.mem.log.info("first plan after those of fish %s", ", ".join(map(str, waiting)))
         return []
@@ -149,18 +154,24 @@ class FishCore:
         """Plan the first route once every fish that outranks this one has a plan.
 
         After `START_WAIT_S` only the fish that are up (heard from, on the bus)
-        are waited for, `START_WAIT_S` longer: one fish offline must not make all
-        the others time out together and plan at once.
+        are waited for, `START_WAIT_S` longer, and again each time one more of
+        the fish ahead publishes its first plan: one fish offline must not make
+        all the others time out together and plan at once, and a long fleet
+        that gets going slowly must not either.
         """
         now = view.mono_s
         waiting = self.fleet.waiting_for(self.mem.fish.id)
+        if len(waiting) < self._ahead:
+            self._got_going = now
+        self._ahead = len(waiting)
         if waiting and now < self.start_by:
             return
-        if waiting and now < self.start_by + START_WAIT_S and self.fleet.waiting_for(self.mem.fish.id, live_only=True):
+        if waiting and now < max(self.start_by, self._got_going) + START_WAIT_S and \
+                self.fleet.waiting_for(self.mem.fish.id, live_only=True):
             return
         if waiting:
             self.mem.log.warning("no plan from fish %s after %.0f s: planning without them",
-                             ", ".join(map(str, waiting)), START_WAIT_S)
+                             ", ".join(map(str, waiting)), now - self.start_by + START_WAIT_S)
         self.start_by = None
         self.mem.replan.request("start", now=0.0, urgent_at=-math.inf)
 

@@ -92,10 +92,12 @@ class SonarReadings:
 
 @dataclass(frozen=True)
 class PlanHeard:
-    """Another fish's plan, newer than the one held (already in the fleet state)."""
+    """Another fish's plan, newer than the one held (already in the fleet state); ``fresh``: just
+    heard from the bus (not read again from the fleet state), so its age tells how late plans are heard."""
 
     view: VehicleView
     plan: Plan
+    fresh: bool = False
 
 
 @dataclass(frozen=True)

@@ -131,8 +131,10 @@ class FishAgent:
             if kind == "pose":
                 self.carry_out(core.handle(ev.PoseHeard(self.view(), *payload)))
                 continue
-            event = ev.PlanHeard if kind == "plan" else ev.ObstaclesHeard
-            self.carry_out(core.handle(event(self.view(), payload)))
+            if kind == "plan":
+                self.carry_out(core.handle(ev.PlanHeard(self.view(), payload, fresh=True)))
+            else:
+                self.carry_out(core.handle(ev.ObstaclesHeard(self.view(), payload)))
         self.carry_out(core.handle(ev.ClockTick(self.view())))
         self.carry_out(core.handle(ev.PeriodicTick(self.view())))
 

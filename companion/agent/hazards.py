@@ -170,6 +170,8 @@ class Hazards:
 
     def on_plan_heard(self, e: ev.PlanHeard) -> list:
         other = e.plan
+        if e.fresh:
+            self.mem.heard(other, e.view.fleet_s)
         if self.mem.plan is not None and self.mem.state == FishState.RUNNING:
             return self._check_conflict(e.view, other)
         if self.mem.state == FishState.HOLDING and self.fleet.may_open_the_way(self.mem.fish.id, other):
@@ -205,10 +207,12 @@ class Hazards:
         if c is None:
             return []
         ahead_s = c.t - view.fleet_s
-        if bound.moving or ahead_s > STOP_CONFLICT_CELLS * self.mem.sec_per_cell:
+        # a fish that stopped (no path) or arrived right on this fish's way, or any fish's plan
+        # sooner than this fish could swim a new course: swimming on while the replan is made and
+        # uploaded would take it into that fish
+        reach_s = self.mem.course_change_s(view.clock_rate) + self.mem.sec_per_cell
+        if ahead_s > reach_s and (bound.moving or ahead_s > STOP_CONFLICT_CELLS * self.mem.sec_per_cell):
             self.mem.replan.request_for_conflict(str(c), c.t, view.mono_s)
             return []
-        # a fish that stopped (no path) or arrived right on this fish's way: swimming on while the
-        # replan is made and uploaded would take it into that fish
         self.mem.replan.request(str(c), view.mono_s, urgent_at=-math.inf, delay_s=0.0)
         return [ev.Stop(f"fish {bound.fish} {bound.status} at {list(c.cell)}, {max(ahead_s, 0.0):.1f} s ahead", 0.0)]

@@ -32,6 +32,12 @@ log = logging.getLogger("shoal.companion")
 # mission's first waypoint. On a quiet link (tens of milliseconds) nothing changes.
 SLOW_REPLAN_CELLS = 1.0
 STOPS_KEPT = 5
+# How late this fish hears the others' plans (fleet s from a plan's stamp to its decision on it: the
+# publisher, the bus, the companion's queues) is the 90th percentile of the last this many plans heard.
+# In a process serving 64 fish on 2 cores a plan is heard a second or two after it was made, where a
+# quiet one takes a few hundredths; the fleet must keep clear of what the fish swims meanwhile too.
+HEARD_KEPT = 20
+HEARD_MAX_S = 10.0  # a longer delay is a clock that disagrees (`companion.clocks`), not a slow fish
 
 
 class FishState(str, Enum):
@@ -88,6 +94,7 @@ class FishMemory:
         self.plan_repeats = 0  # how often the latest plan was published again (`PLAN_REPEAT_S`)
         self.took = {"plan": 0.0, "upload": 0.0, "start": 0.0}  # wall seconds the latest of each took
         self.stops_took: collections.deque[float] = collections.deque(maxlen=STOPS_KEPT)  # the mode changes
+        self.heard_late: collections.deque[float] = collections.deque(maxlen=HEARD_KEPT)  # `hear_s`
         self.clock: dict | None = None  # published in every status (`companion.agent.clockwatch`)
         self.position_check = PositionCheck(self.spec, fish.speed_mps, self.log)
 
@@ -129,13 +136,30 @@ class FishMemory:
         return (self.took["plan"] + self.took["upload"]) * clock_rate / self.sec_per_cell
 
     def react_s(self, clock_rate: float) -> float:
-        """Fleet seconds the fish takes to change course once it hears a plan in its way (every plan
-        it publishes says so, `companion.fleet.committed`): the debounce, then a stop when its replans
-        are slow (`SLOW_REPLAN_CELLS`, `stop_s`), else planning, upload and start."""
+        """Fleet seconds the fish takes to change course after another fish plans into its way (every
+        plan it publishes says so, `companion.fleet.committed`): it hears of the plan (`hear_s`), waits
+        the debounce, then stops when its replans are slow (`SLOW_REPLAN_CELLS`, `stop_s`), else
+        plans, uploads and starts."""
         t = self.took
         slow = self.replan_swims(clock_rate) > SLOW_REPLAN_CELLS
         course = self.stop_s() if slow else t["plan"] + t["upload"] + t["start"]
-        return round((self.replan.debounce_s + course) * clock_rate, 1)
+        return round(self.hear_s() + (self.replan.debounce_s + course) * clock_rate, 1)
+
+    def course_change_s(self, clock_rate: float) -> float:
+        """Fleet seconds from deciding to replan until the fish swims the new plan: the debounce,
+        planning, upload and start, as long as its latest took."""
+        t = self.took
+        return (self.replan.debounce_s + t["plan"] + t["upload"] + t["start"]) * clock_rate
+
+    def heard(self, plan: bus.Plan, fleet_s: float | None) -> None:
+        """Another fish's plan, just heard from the bus at ``fleet_s``: how late (`hear_s`)."""
+        if fleet_s is not None and 0.0 <= fleet_s - plan.stamp <= HEARD_MAX_S:
+            self.heard_late.append(fleet_s - plan.stamp)
+
+    def hear_s(self) -> float:
+        """How late this fish hears the others' plans (`HEARD_KEPT`), fleet seconds; 0 before the first."""
+        late = sorted(self.heard_late)
+        return late[int(0.9 * (len(late) - 1))] if late else 0.0
 
     def stop_s(self) -> float:
         """Wall seconds a stop may take: the longest of the last `STOPS_KEPT` (on a lossy link one
