@@ -70,13 +70,14 @@ class Fish:
         self.mission_current = None
         self.fence = ()  # the vehicle's geofence items
         self.mission_total = None  # MISSION_CURRENT.total
+        self.velocity_ne = (0.0, 0.8)  # m/s
 
     def view(self) -> ev.VehicleView:
         spec = self.cfg.grid
         lat, lon = spec.ne_to_latlon(-self.rc[0] * spec.cell_m, self.rc[1] * spec.cell_m)
         st = VehicleState(
             sysid=1, heartbeat=Heartbeat(self.t, self.armed, 0, self.mode, 4, 12),
-            position=GlobalPosition(self.t, lat, lon, 2.0, -2.0, 90.0, 0.0, 0.8, 0.0),
+            position=GlobalPosition(self.t, lat, lon, 2.0, -2.0, 90.0, *self.velocity_ne, 0.0),
             heading_deg=90.0, home=Home(0.0, spec.origin_lat, spec.origin_lon, 0.0),
             mission_current=self.mission_current, mission_total=self.mission_total, last_reached=self.last_reached)
         return ev.VehicleView(100.0 + self.t, T0 + self.t, st, self.lost, 1.0)
@@ -442,6 +443,26 @@ def test_how_late_a_fish_hears_plans_is_part_of_its_reaction_time(tmp_path):
     assert list(f.core.mem.heard_late) == pytest.approx([0.5, 1.5, 0.2, 3.0])
     # the 90th percentile of those, then the debounce, planning, upload and start
     assert f.core.mem.react_s(1.0) == pytest.approx(1.5 + 0.1 + 0.2 + 0.3 + 0.4)
+
+
+@pytest.mark.parametrize("start_s, starts", [(0.0, True), (1.0, False)])
+def test_a_fish_that_will_have_swum_off_the_clear_way_by_the_time_it_starts_stops_and_replans(tmp_path, start_s,
+                                                                                                starts):
+    chart = np.zeros((10, 10), bool)
+    chart[1, 2] = True  # below row 0, along which the fish plans
+    f = Fish(tmp_path, chart=chart)
+    f.set_off()
+    f.core.mem.took["start"] = start_s
+    f.velocity_ne = (-0.8, 0.8)  # drifting south-east: in a second it is at (1.3, 1.3) ...
+    route, upload = replan_to_upload(f)
+    assert [tuple(w) for w in f.core.voyage.pending.waypoints] == [(0, 9)]
+    done = f.core.handle(f.outcome(upload))
+    if starts:  # ... but a start that takes no time sets off from (0.5, 0.5), in the clear
+        assert kinds(done) == ["StartMission"]
+        return
+    # ... from where the line to [0, 9] crosses [1, 2]
+    assert done == [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
+    assert (f.core.mem.replan.reason, f.core.mem.replan.urgent_at) == ("moved during the upload", -math.inf)
 
 
 def test_link_lost_and_back(tmp_path):

@@ -287,6 +287,17 @@ def assert_respects(r: PlanResult, res: Reservations):
 CORRIDOR = np.zeros((1, 7), bool)
 
 
+def test_a_colony_whose_ants_never_reach_the_goal_gives_up_after_its_first_cycles():
+    from companion.planner.aco import GIVE_UP_CYCLES
+
+    res = Reservations(intervals=(((0, 3), 0.0, math.inf),), t0=0.0, sec_per_cell=1.0, wait_s=1.0)  # held for good
+    r = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=res, seed=0, ants=5, iterations=3 * GIVE_UP_CYCLES)
+    assert r.status == "no_path" and len(r.history) == GIVE_UP_CYCLES and all(math.isinf(h) for h in r.history)
+    open_way = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=Reservations(), seed=0, ants=5,
+                         iterations=3 * GIVE_UP_CYCLES)
+    assert open_way.status == "ok" and len(open_way.history) == 3 * GIVE_UP_CYCLES
+
+
 def test_corridor_cell_reserved_makes_the_fish_wait():
     res = Reservations(intervals=(((0, 3), 2.0, 6.0),), t0=0.0, sec_per_cell=1.0, wait_s=1.0)
     r = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=res, seed=0, **FAST)

@@ -134,10 +134,11 @@ class Voyage:
             self.mem.replan.request("upload failed", e.view.mono_s + 1.0, urgent_at=-math.inf if self.mem.stopped else math.inf)
             return []
         self.mem.log.info("uploaded %d items in %.0f ms (%d retries)", len(pending.items), up.elapsed_s * 1e3, up.retries)
-        if not clear_line(self.world.blocked, self.mem.position(e.view), pending.waypoints[0]):
-            # the fish swam on during the upload and the new first segment is no longer clear from there:
-            # starting the mission would take it through a blocked cell, so it stops and plans from here
-            # (on a loaded machine at a high speedup fish set off seconds after planning)
+        if not self._clear_to(e.view, pending.waypoints[0]):
+            # the fish swam on during the upload and the new first segment is no longer clear from there,
+            # or will not be from where the start finds it: starting the mission would take it through a
+            # blocked cell, so it stops and plans from here (on a loaded machine at a high speedup fish
+            # set off seconds after planning)
             self.mem.replan.request("moved during the upload", e.view.mono_s, urgent_at=-math.inf, delay_s=0.0)
             return [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
         c = self._first_leg_conflict(e.view, pending.result, self.mem.position(e.view), pending.via_start,
@@ -157,6 +158,14 @@ class Voyage:
         return [ev.StartMission(arm=self.cfg.companion.arm and not st.armed,
                                 set_auto=st.custom_mode != MODE_AUTO or self.mem.stopped,
                                 auto_by=e.view.mono_s + self.cfg.companion.auto_timeout_s)]
+
+    def _clear_to(self, view: ev.VehicleView, waypoint: Cell) -> bool:
+        """Whether the line to ``waypoint`` is clear from where the fish is, and from where it will be when
+        a mission start as long as its latest has gone through (under load that takes most of a second)."""
+        here, pos = self.mem.position(view), view.state.position
+        ahead = self.mem.took["start"] * view.clock_rate / self.mem.spec.cell_m  # cells swum meanwhile per m/s
+        return _clear_from(self.world.blocked, here, (here[0] - pos.vn_mps * ahead, here[1] + pos.ve_mps * ahead),
+                           waypoint)
 
     def on_started(self, e: ev.MissionStarted) -> list:
         self.mem.took["start"] = e.elapsed_s
@@ -330,6 +339,15 @@ class Voyage:
     def reached(self, view: ev.VehicleView) -> list:
         return self._still(view, "reached", self.mem.goal) + self.mem.set_state(
             view, FishState.REACHED, f"reached goal {list(self.mem.goal)}")
+
+
+def _clear_from(blocked, here: Point, there: Point, waypoint: Cell) -> bool:
+    """Whether the lines to ``waypoint`` from ``here`` and from ``there``, where the fish swims on to, are
+    clear, and ``there`` is not in a blocked cell of the grid (outside it is open water)."""
+    into = cell_of(there)
+    inside = 0 <= into[0] < blocked.shape[0] and 0 <= into[1] < blocked.shape[1]
+    return clear_line(blocked, here, waypoint) and clear_line(blocked, there, waypoint) and (
+        into == cell_of(here) or not inside or not blocked[into])
 
 
 def _with_hold(item: MissionItem, hold_s: float) -> MissionItem:

@@ -75,7 +75,8 @@ class PlanResult:
 
     ``cells`` is the grid path (start first, goal last; a repeated cell is a
     wait), ``length`` its length in cell units (waits count 0), ``waypoints``
-    the smoothed path, ``history`` the best length after each cycle,
+    the smoothed path, ``history`` the best length after each cycle run
+    (fewer than ``iterations`` when the colony gave up: `aco.GIVE_UP_CYCLES`),
     ``elapsed_s`` the planning time only. ``times`` (space-time mode) gives the
     fleet-clock second at which each cell is entered.
     """

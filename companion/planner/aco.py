@@ -36,6 +36,13 @@ while it is under way, ``[t_leave, t_enter]``: the fish passes their shared
 corner, and the fleet publishes those cells as swept (`companion.track`). When
 no step is allowed and a neighbour is held only by a reservation, the ant waits ``wait_s`` in its cell (if the cell stays
 free), so a fish can let another pass. A wait costs its time in L_k.
+
+Giving up: until an ant reaches the goal nothing is deposited and evaporation
+scales every trail alike, so each cycle is the same random draw as the first;
+after `GIVE_UP_CYCLES` of them without one the colony stops with no path. Where
+the other fish's reservations close the way, the whole run of failed walks
+(each up to the cells and the waits it may make) took a 64-fish companion up to
+half a minute, during which the fish swam its old plan unwatched.
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+GIVE_UP_CYCLES = 10  # cycles in a row, from the first, without an ant at the goal (see the module docstring)
 
 from companion.planner.astar import step_ok
 
@@ -207,10 +216,10 @@ def colony(
     rho0, rho_min, q, stall, adaptive, tau0, seed,
     res_ptr, res_lo, res_hi, t0, spc, wait_s, max_waits,
 ):
-    """Run the colony for ``iterations`` cycles.
+    """Run the colony for ``iterations`` cycles, or `GIVE_UP_CYCLES` when no ant reaches the goal in them.
 
     Returns (best_path, best_times, best_cost, history, best_iteration, rho_final);
-    best_path is empty when no ant reached the goal.
+    best_path is empty when no ant reached the goal; history has one entry per cycle run.
     """
     np.random.seed(seed)
     rows, cols = blocked.shape
@@ -238,6 +247,7 @@ def colony(
     rho = rho0
     since_best = 0
     stamp = 0
+    cycles = iterations
     for it in range(iterations):
         improved = False
         for a in range(ants):
@@ -254,6 +264,9 @@ def colony(
                 best_iter = it
                 improved = True
         history[it] = best_cost
+        if best_path.shape[0] == 0 and it + 1 >= GIVE_UP_CYCLES:
+            cycles = it + 1
+            break
         # tau_ij <- (1 - rho) tau_ij + sum_k Q / L_k
         tau *= 1.0 - rho
         for a in range(ants):
@@ -265,7 +278,7 @@ def colony(
             if since_best >= stall:
                 rho = max(0.95 * rho, rho_min)
                 since_best = 0
-    return best_path, best_times, best_cost, history, best_iter, rho
+    return best_path, best_times, best_cost, history[:cycles], best_iter, rho
 
 
 def heuristic_arrays(heuristic: str, blocked: np.ndarray, goal, dist_to_goal, move_arr, beta: float):
