@@ -64,10 +64,11 @@ COMMIT_CELLS = 2.0
 # margin: a fish that sets off 0.2 s late, or a neighbour re-timed by a second, must not start a
 # fleet-wide cascade of replans (which then hits the rate limit and defers the replans that matter).
 CONFLICT_TOLERANCE = 0.6
-# The cells within this many of another fish's cells of the last `TRAIL_S` (monotonic s) are its
-# own echoes, not obstacles: a remote fish's pose is up to half a second old, and in a busy process a
-# ping is read up to seconds after it was taken, when the fish it saw has swum on. The cells a fish has
-# just swum through are water anyway.
+# The cells within this many of another fish's last known cell are its own echoes, not obstacles: a
+# remote fish's pose is up to half a second old. A ping read late (in a busy process, up to seconds
+# after it was taken, when the fish it saw has swum on) leaves out those round the fish's cells of the
+# last `TRAIL_S` (monotonic s) too; the cells a fish has just swum through are water anyway, but a rock
+# next to them would be missed while a fish passes, so a ping read at once does not.
 AROUND_CELLS = 2
 TRAIL_S = 2.0
 
@@ -172,13 +173,26 @@ def outranks(a_priority: int, a_id: int, b_priority: int, b_id: int) -> bool:
     return (a_priority, a_id) < (b_priority, b_id)
 
 
+def _count(cover: dict[Cell, int], cell: Cell, step: int) -> None:
+    """Count the cells round ``cell`` once more (+1) or once less (-1) in ``cover`` (lock held)."""
+    n = AROUND_CELLS
+    for r in range(cell[0] - n, cell[0] + n + 1):
+        for c in range(cell[1] - n, cell[1] + n + 1):
+            left = cover.get((r, c), 0) + step
+            if left:
+                cover[(r, c)] = left
+            else:
+                del cover[(r, c)]
+
+
 class Around:
     """The cells within `AROUND_CELLS` of the trail of any fish but one (a container, read without the lock).
 
-    ``cover`` counts, for each cell, the trail cells within `AROUND_CELLS` of
-    it; the asking fish's own count round its ``trail`` is taken off. Kept as
-    poses arrive (`FleetState.update_pose`): each fish's sonar asks on every
-    ping, and building the set anew took 63 x 25 cells each time with 64 fish.
+    ``cover`` counts, for each cell, the trail cells (or the last cells) within
+    `AROUND_CELLS` of it; the asking fish's own count round its ``trail`` (or
+    its last cell) is taken off. Kept as poses arrive (`FleetState.update_pose`):
+    each fish's sonar asks on every ping, and building the set anew took
+    63 x 25 cells each time with 64 fish.
 
     >>> a = Around({(0, 0): 1, (0, 3): 2}, trail=[(0, 1)])
     >>> (0, 0) in a, (0, 3) in a, (5, 5) in a
@@ -231,7 +245,8 @@ class FleetState:
         self.peers: dict[int, Peer] = {}
         self.stale = 0
         self._slack: dict[tuple[int, int], float] = {}  # (fish, other) -> seconds other's clock disagrees with fish's
-        self._cover: dict[Cell, int] = {}  # `Around`
+        self._cover: dict[Cell, int] = {}  # `Around`, round the trails
+        self._cover_now: dict[Cell, int] = {}  # `Around`, round the last cells
         self._trails: dict[int, collections.deque[tuple[float, Cell]]] = {}  # fish -> (entered, cell), oldest first
 
     def priority(self, fish: int) -> int:
@@ -294,21 +309,13 @@ class FleetState:
         with self._lock:
             trail = self._trails.setdefault(fish, collections.deque())
             if not trail or trail[-1][1] != cell:
+                if trail:
+                    _count(self._cover_now, trail[-1][1], -1)
                 trail.append((now, cell))
-                self._count(cell, +1)
+                _count(self._cover, cell, +1)
+                _count(self._cover_now, cell, +1)
             while len(trail) > 1 and trail[1][0] < now - TRAIL_S:
-                self._count(trail.popleft()[1], -1)
-
-    def _count(self, cell: Cell, step: int) -> None:
-        """Count the cells round ``cell`` once more (+1) or once less (-1) in the cover (lock held)."""
-        n, cover = AROUND_CELLS, self._cover
-        for r in range(cell[0] - n, cell[0] + n + 1):
-            for c in range(cell[1] - n, cell[1] + n + 1):
-                left = cover.get((r, c), 0) + step
-                if left:
-                    cover[(r, c)] = left
-                else:
-                    del cover[(r, c)]
+                _count(self._cover, trail.popleft()[1], -1)
 
     def set_alive(self, fish: int, alive: bool, now: float | None = None) -> None:
         with self._lock:
@@ -361,10 +368,13 @@ class FleetState:
             return plan
         return None if commit_until is None else committed(plan, commit_until + plan.react_s)
 
-    def around_others(self, fish: int) -> Around:
-        """The cells round the other fish's trails (their sonar echoes are not obstacles)."""
-        trail = self._trails.get(fish)
-        return Around(self._cover, [] if trail is None else [c for _, c in list(trail)])
+    def around_others(self, fish: int, late: bool = False) -> Around:
+        """The cells round the other fish's last cells, or (``late``: for a ping read late) round their
+        trails: their sonar echoes are not obstacles (`TRAIL_S`)."""
+        trail = list(self._trails.get(fish, ()))
+        if not late:
+            return Around(self._cover_now, [c for _, c in trail[-1:]])
+        return Around(self._cover, [c for _, c in trail])
 
     # ---- the rules between one fish's plan and the others' -----------------
 

@@ -146,17 +146,21 @@ def test_the_cells_round_other_fish_leave_out_the_asking_fish_and_follow_the_fis
     def square(r, c):
         return {(r + dr, c + dc) for dr in range(-2, 3) for dc in range(-2, 3)}
 
-    assert {c for c in cells if c in fs.around_others(1)} == square(5, 6)
-    assert {c for c in cells if c in fs.around_others(3)} == square(5, 6) | square(3, 4)
-    # it moved on: its old cells are still its own (a ping read late saw it there) ...
+    def around(fish, late):
+        return {c for c in cells if c in fs.around_others(fish, late)}
+
+    assert around(1, False) == around(1, True) == square(5, 6)
+    assert around(3, False) == square(5, 6) | square(3, 4)
+    # it moved on: a ping read late may have seen it where it was; one read at once, only where it is
     fs.update_pose({"fish": 2, "row": 10, "col": 10}, now=101.0)
     fs.update_pose({"fish": 1, "row": 3, "col": 4}, now=101.0)
-    assert {c for c in cells if c in fs.around_others(1)} == square(5, 6) | square(10, 10)
+    assert around(1, True) == square(5, 6) | square(10, 10) and around(1, False) == square(10, 10)
     # ... until it left them TRAIL_S ago; fish 1's own trail is never left out, though fish 2 was there
     fs.update_pose({"fish": 2, "row": 10, "col": 10}, now=101.0 + TRAIL_S + 0.1)
-    assert {c for c in cells if c in fs.around_others(1)} == square(10, 10)
+    assert around(1, True) == square(10, 10)
     fs.update_pose({"fish": 1, "row": 9, "col": 9}, now=101.0 + TRAIL_S + 0.1)
-    assert {c for c in cells if c in fs.around_others(2)} == square(3, 4) | square(9, 9)
+    assert around(2, True) == square(3, 4) | square(9, 9) and around(2, False) == square(9, 9)
+    assert around(1, False) == square(10, 10)
 
 
 def test_a_companion_serving_some_fish_ranks_the_others_by_the_fleet_config(tmp_path):

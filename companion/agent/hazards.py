@@ -38,6 +38,9 @@ STOP_OBSERVE_S = 1.5
 # travel, stops at once too: at speedup 2 it swims half a metre while its replan is uploaded.
 STOP_CONFLICT_CELLS = 2.0
 IN_THE_WAY_CELLS = 2  # the fish's cell and the first cells of its track ahead that count as its place
+# A ping read more than this long (monotonic s) after it arrived was read late: the fish it saw may
+# have swum on since.
+LATE_PING_S = 0.5
 FLEET_CHECK_S = 2.0  # monotonic s between checks of this fish's plan against the fleet's latest plans
 MOVING_CHECK_S = 1.0  # fleet s between checks of the plan ahead against the moving obstacles' predictions
 
@@ -49,7 +52,9 @@ class Hazards:
         self.cfg, self.mem, self.world, self.fleet = cfg, mem, world, fleet
 
     def on_sonar(self, e: ev.SonarReadings) -> list:
-        ignore = self.fleet.around_others(self.mem.fish.id)  # their echoes are fish, not obstacles
+        # the other fish's echoes are fish, not obstacles: round where they are, or where they have
+        # been of late for a ping read late (`companion.fleet.TRAIL_S`)
+        ignore = {late: self.fleet.around_others(self.mem.fish.id, late) for late in (False, True)}
         total = Change()
         for reading in e.readings:
             if reading.position is not None and not self.mem.position_check.believes(reading.position, e.view.clock_rate):
@@ -64,7 +69,8 @@ class Hazards:
             except SkippedScan:
                 self.mem.sonar_skipped += 1  # before the first pose, or turning too fast: not bad input
                 continue
-            ch = self.world.integrate(scan, n, east, ignore, now=e.view.fleet_s)
+            late = e.view.mono_s - reading.time_s > LATE_PING_S
+            ch = self.world.integrate(scan, n, east, ignore[late], now=e.view.fleet_s)
             total.blocked |= ch.blocked
             total.cleared |= ch.cleared
         if not total:
