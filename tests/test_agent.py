@@ -465,6 +465,23 @@ def test_a_fish_that_will_have_swum_off_the_clear_way_by_the_time_it_starts_stop
     assert (f.core.mem.replan.reason, f.core.mem.replan.urgent_at) == ("moved during the upload", -math.inf)
 
 
+def test_a_stopped_fish_by_a_wall_sets_off_back_to_its_cell_centre(tmp_path):
+    chart = np.zeros((10, 10), bool)
+    chart[1, :9] = True  # a wall under row 0, but for the gap at [1, 9]
+    f = Fish(tmp_path, chart=chart)
+    f.set_off()
+    f.core.mem.stopped = True  # held (POSHOLD) near the bottom right corner of [0, 4], 0.1 from the wall
+    f.velocity_ne = (0.0, 0.0)
+    f.rc = (0.9, 4.8)
+    f.core.mem.took["start"] = 1.0
+    route, upload = replan_to_upload(f)
+    # the mission goes back through the centre of [0, 4] (a band round the straight way east would
+    # touch the wall from there), and the fish is in that cell: it sets off, it does not stop and
+    # replan the same plan again and again
+    assert f.core.voyage.pending.via_start and tuple(f.core.voyage.pending.waypoints[0]) == (0, 4)
+    assert kinds(f.core.handle(f.outcome(upload))) == ["StartMission"]
+
+
 def test_link_lost_and_back(tmp_path):
     f = Fish(tmp_path)
     f.set_off()
