@@ -482,13 +482,19 @@ def clear_line(grid: np.ndarray, p: Point, cell: Cell, halfwidth: float = 0.25) 
 
     The cell that holds p does not count: a fish is there, whatever the map
     says (as the planner frees its start cell), and the way out is all that
-    matters.
+    matters. From inside ``cell`` itself the way is clear: the fish swims to
+    its centre within the cell (the band round that short line may touch a
+    blocked neighbour of a fish near the cell's edge).
 
     >>> g = np.zeros((3, 3), bool); g[1, 1] = True
     >>> clear_line(g, (0.5, 0.5), (0, 2)), clear_line(g, (0.5, 0.5), (2, 2)), clear_line(g, (1.5, 1.5), (1, 2))
     (True, False, True)
+    >>> clear_line(g, (0.9, 0.8), (0, 0))
+    True
     """
     rows, cols = grid.shape
     here = cell_of(p)
+    if here == tuple(cell):
+        return True
     return all(0 <= r < rows and 0 <= c < cols and not grid[r, c]
                for r, c in band_cells(p, centre(cell), halfwidth) if (r, c) != here)

@@ -343,12 +343,10 @@ class Voyage:
 
 def _clear_from(blocked, here: Point, there: Point, waypoint: Cell) -> bool:
     """Whether the lines to ``waypoint`` from ``here`` and from ``there``, where the fish swims on to, are
-    clear, and ``there`` is not in a blocked cell of the grid (outside it is open water). From inside the
-    waypoint's own cell the way is clear: the fish swims to its centre within the cell (the band round
-    that line may touch a blocked neighbour of a fish stopped near the cell's edge, every time)."""
+    clear, and ``there`` is not in a blocked cell of the grid (outside it is open water)."""
     into = cell_of(there)
     inside = 0 <= into[0] < blocked.shape[0] and 0 <= into[1] < blocked.shape[1]
-    return all(cell_of(p) == tuple(waypoint) or clear_line(blocked, p, waypoint) for p in (here, there)) and (
+    return clear_line(blocked, here, waypoint) and clear_line(blocked, there, waypoint) and (
         into == cell_of(here) or not inside or not blocked[into])
 
 
