@@ -140,10 +140,11 @@ class FishMemory:
         plan it publishes says so, `companion.fleet.committed`): it hears of the plan (`hear_s`), waits
         the debounce, then stops when its replans are slow (`SLOW_REPLAN_CELLS`, `stop_s`), else
         plans, uploads and starts."""
-        t = self.took
-        slow = self.replan_swims(clock_rate) > SLOW_REPLAN_CELLS
-        course = self.stop_s() if slow else t["plan"] + t["upload"] + t["start"]
-        return round(self.hear_s() + (self.replan.debounce_s + course) * clock_rate, 1)
+        if self.replan_swims(clock_rate) > SLOW_REPLAN_CELLS:
+            course = (self.replan.debounce_s + self.stop_s()) * clock_rate
+        else:
+            course = self.course_change_s(clock_rate)
+        return round(self.hear_s() + course, 1)
 
     def course_change_s(self, clock_rate: float) -> float:
         """Fleet seconds from deciding to replan until the fish swims the new plan: the debounce,
