@@ -482,14 +482,13 @@ def clear_line(grid: np.ndarray, p: Point, cell: Cell, halfwidth: float = 0.25) 
 
     The cell that holds p does not count: a fish is there, whatever the map
     says (as the planner frees its start cell), and the way out is all that
-    matters. From inside ``cell`` itself the way is clear: the fish swims to
-    its centre within the cell (the band round that short line may touch a
-    blocked neighbour of a fish near the cell's edge).
+    matters. From inside ``cell`` itself the way is clear: the fish swims
+    to its centre within the cell.
 
     >>> g = np.zeros((3, 3), bool); g[1, 1] = True
     >>> clear_line(g, (0.5, 0.5), (0, 2)), clear_line(g, (0.5, 0.5), (2, 2)), clear_line(g, (1.5, 1.5), (1, 2))
     (True, False, True)
-    >>> clear_line(g, (0.9, 0.8), (0, 0))
+    >>> clear_line(g, (0.9, 1.8), (0, 1))  # its band would touch the blocked [1, 1]
     True
     """
     rows, cols = grid.shape
