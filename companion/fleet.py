@@ -53,6 +53,8 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+import numpy as np
+
 from companion.bus import Plan
 from companion.grid import Cell
 from companion.planner import Reservations
@@ -84,17 +86,15 @@ class Conflict:
         return f"{self.kind} conflict with fish {self.other} at {list(self.cell)} t={self.t:.1f}"
 
 
-def occupancy(plan: Plan, margin_s: float) -> list[tuple[Cell, float, float]]:
+def occupancy(plan: Plan, margin_s: float) -> Reservations:
     """The widened occupancy intervals of a plan (see module docstring), by its ``slack_s`` too."""
-    cells, times = plan.cells, plan.times
+    times = np.asarray(plan.times, float)
     margin_s += plan.slack_s
-    still = not plan.moving
-    until = math.inf if plan.until is None else plan.until
-    out = []
-    for k, cell in enumerate(cells):
-        t_out = math.inf if still else times[k + 1] if k + 1 < len(cells) else until
-        out.append(((int(cell[0]), int(cell[1])), times[k] - margin_s, t_out + margin_s))
-    return out
+    if plan.moving:
+        t_out = np.append(times[1:], math.inf if plan.until is None else plan.until)
+    else:
+        t_out = np.full(len(times), math.inf)
+    return Reservations(np.asarray(plan.cells, np.int64).reshape(-1, 2), times - margin_s, t_out + margin_s)
 
 
 def committed(plan: Plan, until: float) -> Plan:
@@ -127,10 +127,8 @@ def check_margin(safety_margin_s: float) -> float:
 def reservations_for(plans: Iterable[Plan], t0: float, sec_per_cell: float, margin_s: float,
                      wait_s: float = 1.0) -> Reservations:
     """The `Reservations` a fish plans around, from the plans it must respect."""
-    intervals = []
-    for plan in plans:
-        intervals.extend(occupancy(plan, margin_s))
-    return Reservations(tuple(intervals), t0=t0, sec_per_cell=sec_per_cell, wait_s=wait_s)
+    return Reservations.join((occupancy(plan, margin_s) for plan in plans),
+                             t0=t0, sec_per_cell=sec_per_cell, wait_s=wait_s)
 
 
 def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
@@ -138,10 +136,10 @@ def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
     if set(mine.cells).isdisjoint(other.cells):
         return None  # a vertex conflict and a swap both need a cell in common; most pairs have none
     occ = {}
-    for cell, lo, hi in occupancy(other, margin_s):
+    for cell, lo, hi in occupancy(other, margin_s).intervals():
         occ.setdefault(cell, []).append((lo, hi))
     found: list[Conflict] = []
-    for cell, lo, hi in occupancy(mine, 0.0):
+    for cell, lo, hi in occupancy(mine, 0.0).intervals():
         for olo, ohi in occ.get(cell, ()):
             if lo <= ohi and olo <= hi:
                 found.append(Conflict("vertex", cell, max(lo, olo), other.fish))

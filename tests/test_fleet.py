@@ -16,7 +16,7 @@ def plan(fish, cells, times, status="planned", seq=1):
 
 def test_occupancy_widens_every_cell_and_holds_the_last_one_forever():
     p = plan(1, [(0, 0), (0, 1), (0, 2)], [10.0, 11.0, 12.0])
-    assert occupancy(p, 0.5) == [((0, 0), 9.5, 11.5), ((0, 1), 10.5, 12.5), ((0, 2), 11.5, math.inf)]
+    assert occupancy(p, 0.5).intervals() == [((0, 0), 9.5, 11.5), ((0, 1), 10.5, 12.5), ((0, 2), 11.5, math.inf)]
 
 
 def test_vertex_conflict_same_cell_overlapping_times():
@@ -99,7 +99,7 @@ def test_a_lower_priority_fish_is_respected_for_its_committed_cells_only():
     (bound,) = fs.plans_to_respect(1, now_mono=0.0, commit_until=11.5)
     assert bound.cells == ((0, 0), (0, 1))
     # cell [0, 1] is held until fish 2 leaves it at 12 s (widened by the margin), not for good
-    assert occupancy(bound, 0.5) == [((0, 0), 9.5, 11.5), ((0, 1), 10.5, 12.5)]
+    assert occupancy(bound, 0.5).intervals() == [((0, 0), 9.5, 11.5), ((0, 1), 10.5, 12.5)]
     assert fs.plans_to_respect(3, now_mono=0.0, commit_until=11.5) == [p2]  # fish 2 outranks 3: all of it
 
 
@@ -270,7 +270,7 @@ def test_a_track_is_published_from_where_the_fish_sets_off():
 
 def test_a_fish_that_is_not_moving_holds_all_its_cells_for_good():
     p = plan(3, [(4, 4), (4, 5), (5, 5)], [20.0, 20.0, 20.0], status="no_path")
-    assert occupancy(p, 1.0) == [((4, 4), 19.0, math.inf), ((4, 5), 19.0, math.inf), ((5, 5), 19.0, math.inf)]
+    assert occupancy(p, 1.0).intervals() == [((4, 4), 19.0, math.inf), ((4, 5), 19.0, math.inf), ((5, 5), 19.0, math.inf)]
     # a fish passing the corner cell [4, 5] long after it stopped runs into it
     passing = plan(1, [(3, 5), (4, 5), (4, 6)], [100.0, 101.0, 102.0])
     c = first_conflict(passing, p, 1.0)

@@ -275,7 +275,7 @@ def assert_respects(r: PlanResult, res: Reservations):
     for i, (cell, t_in) in enumerate(zip(r.cells, r.times)):
         t_out = r.times[i + 1] if i + 1 < len(r.cells) else math.inf
         assert t_out >= t_in
-        for rc, lo, hi in res.intervals:
+        for rc, lo, hi in res.intervals():
             if rc == cell:
                 assert t_out < lo or t_in > hi, f"{cell} held [{t_in}, {t_out}] overlaps reservation [{lo}, {hi}]"
     for i in range(1, len(r.cells)):
@@ -290,7 +290,7 @@ CORRIDOR = np.zeros((1, 7), bool)
 def test_a_colony_whose_ants_never_reach_the_goal_gives_up_after_its_first_cycles():
     from companion.planner.aco import GIVE_UP_CYCLES
 
-    res = Reservations(intervals=(((0, 3), 0.0, math.inf),), t0=0.0, sec_per_cell=1.0, wait_s=1.0)  # held for good
+    res = Reservations.of((((0, 3), 0.0, math.inf),), t0=0.0, sec_per_cell=1.0, wait_s=1.0)  # held for good
     r = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=res, seed=0, ants=5, iterations=3 * GIVE_UP_CYCLES)
     assert r.status == "no_path" and len(r.history) == GIVE_UP_CYCLES and all(math.isinf(h) for h in r.history)
     open_way = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=Reservations(), seed=0, ants=5,
@@ -299,7 +299,7 @@ def test_a_colony_whose_ants_never_reach_the_goal_gives_up_after_its_first_cycle
 
 
 def test_corridor_cell_reserved_makes_the_fish_wait():
-    res = Reservations(intervals=(((0, 3), 2.0, 6.0),), t0=0.0, sec_per_cell=1.0, wait_s=1.0)
+    res = Reservations.of((((0, 3), 2.0, 6.0),), t0=0.0, sec_per_cell=1.0, wait_s=1.0)
     r = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=res, seed=0, **FAST)
     assert r.status == "ok"
     assert_respects(r, res)
@@ -313,7 +313,7 @@ def test_corridor_cell_reserved_makes_the_fish_wait():
 
 def test_reserved_cell_in_open_water_is_avoided_or_waited_for():
     grid = np.zeros((3, 7), bool)
-    res = Reservations(intervals=(((1, 3), 0.0, 50.0), ((1, 2), 1.0, 3.0)), t0=0.0)
+    res = Reservations.of((((1, 3), 0.0, 50.0), ((1, 2), 1.0, 3.0)), t0=0.0)
     for seed in range(5):
         r = plan_path(grid, (1, 0), (1, 6), reservations=res, seed=seed, ants=10, iterations=10)
         assert r.status == "ok"
@@ -325,20 +325,20 @@ def test_diagonal_step_past_a_reserved_side_cell_is_not_taken():
     # the only short way from (0, 0) to (1, 1) is the diagonal; (0, 1) is held while the fish would
     # pass the corner it shares with it, so the fish must wait for it (or go round by (1, 0), also held)
     grid = np.zeros((2, 2), bool)
-    res = Reservations(intervals=(((0, 1), 0.0, 5.0), ((1, 0), 0.0, 5.0)), t0=0.0, sec_per_cell=1.0, wait_s=1.0)
+    res = Reservations.of((((0, 1), 0.0, 5.0), ((1, 0), 0.0, 5.0)), t0=0.0, sec_per_cell=1.0, wait_s=1.0)
     for seed in range(5):
         r = plan_path(grid, (0, 0), (1, 1), reservations=res, seed=seed, **FAST)
         assert r.status == "ok"
         assert_respects(r, res)
         i = r.cells.index((1, 1))
         assert r.cells[:i] == [(0, 0)] * i and r.times[i - 1] > 5.0  # waited at the start, then went
-    free = plan_path(grid, (0, 0), (1, 1), reservations=Reservations((((0, 1), 10.0, 15.0),)), seed=0, **FAST)
+    free = plan_path(grid, (0, 0), (1, 1), reservations=Reservations.of((((0, 1), 10.0, 15.0),)), seed=0, **FAST)
     assert free.cells == [(0, 0), (1, 1)] and free.times == [0.0, pytest.approx(math.sqrt(2))]
 
 
 def test_reserved_goal_after_arrival_is_respected():
     # alone the fish would reach (0, 6) at t = 6 and stay; the goal is someone else's during [20, 25]
-    res = Reservations(intervals=(((0, 6), 20.0, 25.0),), t0=0.0)
+    res = Reservations.of((((0, 6), 20.0, 25.0),), t0=0.0)
     r = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=res, seed=0, **FAST)
     assert r.status == "ok"
     assert_respects(r, res)
@@ -347,13 +347,13 @@ def test_reserved_goal_after_arrival_is_respected():
 
 def test_unreachable_in_time_is_no_path():
     # the goal is reserved forever and there is no other way
-    res = Reservations(intervals=(((0, 6), 0.0, math.inf),), t0=0.0, max_waits=20)
+    res = Reservations.of((((0, 6), 0.0, math.inf),), t0=0.0, max_waits=20)
     r = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=res, seed=0, **FAST)
     assert r.status == "no_path" and r.cells == []
 
 
 def test_reservations_on_another_time_change_nothing():
-    res = Reservations(intervals=(((0, 3), 100.0, 110.0),), t0=0.0)
+    res = Reservations.of((((0, 3), 100.0, 110.0),), t0=0.0)
     r = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=res, seed=0, **FAST)
     assert r.cells == [(0, c) for c in range(7)]
     assert r.times == [float(c) for c in range(7)]

@@ -20,7 +20,7 @@ import logging
 
 from companion.fleet import reservations_for
 from companion.grid import Cell
-from companion.planner import PlanResult, plan_path
+from companion.planner import PlanResult, Reservations, plan_path
 from companion.world import WorldView
 
 log = logging.getLogger("shoal.companion")
@@ -46,10 +46,8 @@ def plan_route(world: WorldView, start: Cell, goal: Cell, t0: float, respected, 
     for ob in obstacles:
         log.info("moving obstacle near [%d, %d] at (%.2f, %.2f) cells/s: %s", *ob.rc, *ob.velocity,
                  "reserving its way" if ob.heading_known else "its way not known yet")
-    wide = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(
-        world.predicted_reservations(t0, obstacles=obstacles)))
-    tight = dataclasses.replace(fleet, intervals=fleet.intervals + tuple(
-        world.tight_prediction(t0, obstacles=obstacles)))
+    wide = fleet + Reservations.of(world.predicted_reservations(t0, obstacles=obstacles))
+    tight = fleet + Reservations.of(world.tight_prediction(t0, obstacles=obstacles))
     attempts = [(world.planning_grid(t0, RECENT_OBSTACLE_S, berth=1), wide),
                 (world.blocked.copy(), wide), (world.blocked.copy(), tight), (world.blocked.copy(), fleet)]
     result = None
@@ -57,7 +55,7 @@ def plan_route(world: WorldView, start: Cell, goal: Cell, t0: float, respected, 
         grid[start] = False  # the fish is here, whatever the evidence says
         grid[goal] = world.blocked[goal]
         try:
-            result = plan_path(grid, start, goal, **planner_kwargs, reservations=res if res.intervals else None)
+            result = plan_path(grid, start, goal, **planner_kwargs, reservations=res if len(res) else None)
         except ValueError as exc:
             log.error("cannot plan: %s", exc)
             return Routing(None, True)

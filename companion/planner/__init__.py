@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -38,33 +38,68 @@ NO_PATH = "no_path"
 OK = "ok"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Reservations:
     """Cells held by other fish over time intervals (fleet clock, seconds), for space-time planning.
 
-    ``t0`` is when the planning fish leaves its start cell; ``sec_per_cell`` is
-    its travel time per cell unit of length (cell size / speed).
+    Interval i holds cell ``cells[i]`` (row, col) from ``lo[i]`` to ``hi[i]``:
+    arrays, so that a fleet's thousands of intervals are joined and indexed
+    without a Python object per interval (`of` takes them one by one). ``t0``
+    is when the planning fish leaves its start cell; ``sec_per_cell`` is its
+    travel time per cell unit of length (cell size / speed).
+
+    >>> r = Reservations.of([((0, 3), 2.0, 6.0)]) + Reservations.of([((1, 1), 0.0, math.inf)])
+    >>> len(r), r.intervals()
+    (2, [((0, 3), 2.0, 6.0), ((1, 1), 0.0, inf)])
     """
 
-    intervals: tuple[tuple[Cell, float, float], ...] = ()
+    cells: np.ndarray = field(default_factory=lambda: np.empty((0, 2), np.int64))
+    lo: np.ndarray = field(default_factory=lambda: np.empty(0))
+    hi: np.ndarray = field(default_factory=lambda: np.empty(0))
     t0: float = 0.0
     sec_per_cell: float = 1.0
     wait_s: float = 1.0
     max_waits: int = 200
 
+    @classmethod
+    def of(cls, intervals, **kw) -> Reservations:
+        """From ``(cell, lo, hi)`` triples; ``kw`` sets the other fields."""
+        intervals = list(intervals)
+        cells = np.array([c for c, _, _ in intervals], np.int64).reshape(-1, 2)
+        return cls(cells, np.array([v for _, v, _ in intervals], float),
+                   np.array([v for _, _, v in intervals], float), **kw)
+
+    def __len__(self) -> int:
+        return len(self.lo)
+
+    @classmethod
+    def join(cls, parts, **kw) -> Reservations:
+        """All the intervals of the ``parts``; ``kw`` sets the other fields."""
+        parts = list(parts)
+        return cls(np.concatenate([p.cells for p in parts] + [np.empty((0, 2), np.int64)]),
+                   np.concatenate([p.lo for p in parts] + [np.empty(0)]),
+                   np.concatenate([p.hi for p in parts] + [np.empty(0)]), **kw)
+
+    def __add__(self, other: Reservations) -> Reservations:
+        """Both sets of intervals, with this one's other fields."""
+        both = Reservations.join([self, other])
+        return replace(self, cells=both.cells, lo=both.lo, hi=both.hi)
+
+    def intervals(self) -> list[tuple[Cell, float, float]]:
+        """The ``(cell, lo, hi)`` triples."""
+        return [((int(r), int(c)), float(a), float(b)) for (r, c), a, b in zip(self.cells, self.lo, self.hi)]
+
     def csr(self, shape: tuple[int, int]):
         """(ptr, lo, hi) arrays: the intervals of flat cell i start at lo[ptr[i]:ptr[i+1]], in order, and
         hi[k] is the latest end among the cell's intervals up to k (what `aco.interval_free` searches)."""
         rows, cols = shape
-        n = rows * cols
-        keep = [(r * cols + c, lo, hi) for (r, c), lo, hi in self.intervals if 0 <= r < rows and 0 <= c < cols]
-        keep.sort()
-        idx = np.array([k[0] for k in keep], dtype=np.int64)
-        ptr = np.zeros(n + 1, dtype=np.int64)
-        np.add.at(ptr, idx + 1, 1)
-        np.cumsum(ptr, out=ptr)
-        lo = np.array([k[1] for k in keep], dtype=np.float64)
-        hi = np.array([k[2] for k in keep], dtype=np.float64)
+        r, c = self.cells[:, 0], self.cells[:, 1]
+        on = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+        idx, lo, hi = (r * cols + c)[on], self.lo[on], self.hi[on]
+        order = np.lexsort((hi, lo, idx))
+        idx, lo, hi = idx[order], np.ascontiguousarray(lo[order]), np.ascontiguousarray(hi[order])
+        ptr = np.zeros(rows * cols + 1, dtype=np.int64)
+        np.cumsum(np.bincount(idx, minlength=rows * cols), out=ptr[1:])
         aco.running_max(ptr, hi)
         return ptr, lo, hi
 
@@ -216,16 +251,16 @@ def _run_colony(blocked, start, goal, move_arr, ants, iterations, alpha, beta, r
     if dist is not None and not np.isfinite(dist[start]):
         return [], [], [math.inf] * iterations, -1, rho  # enclosed: no ant can succeed
     eta_b = aco.heuristic_arrays(heuristic, blocked, goal, dist, move_arr, beta)
-    res = reservations or Reservations()
+    res = Reservations() if reservations is None else reservations
     ptr, lo, hi = res.csr(blocked.shape)
     path, times, _, history, best_it, rho_final = aco.colony(
         blocked, move_arr, start[0] * cols + start[1], goal[0] * cols + goal[1],
         eta_b, ants, iterations, float(alpha), float(rho), float(rho_min),
         float(q), stall, adaptive, float(tau0), seed, ptr, lo, hi,
-        float(res.t0), float(res.sec_per_cell), float(res.wait_s), res.max_waits if reservations else 0,
+        float(res.t0), float(res.sec_per_cell), float(res.wait_s), 0 if reservations is None else res.max_waits,
     )
     cells = [divmod(int(v), cols) for v in path]
-    return cells, [float(t) for t in times] if reservations else [], history.tolist(), int(best_it), float(rho_final)
+    return cells, [] if reservations is None else [float(t) for t in times], history.tolist(), int(best_it), float(rho_final)
 
 
 def _turn_points(cells: list[Cell]) -> list[Cell]:
