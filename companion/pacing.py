@@ -28,11 +28,12 @@ class Pacer:
     """Counts the fish planning (`planning`) and paces the bus reader (`charge`)."""
 
     def __init__(self, share: float = BUS_SHARE, slice_s: float = SLICE_S, clock=time.perf_counter,
-                 sleep=time.sleep):
+                 sleep=time.sleep, work_clock=time.thread_time):
+        """``clock`` times the windows; ``work_clock`` the bus work (`reading`)."""
         if not 0.0 < share <= 1.0:
             raise ValueError(f"bus share {share} is not in (0, 1]")
         self.share, self.slice_s = share, slice_s
-        self._clock, self._sleep = clock, sleep
+        self._clock, self._sleep, self._work_clock = clock, sleep, work_clock
         self._lock = threading.Lock()
         self._planners = 0
         self._since: float | None = None  # when the current window began (planning, or the last pause)
@@ -51,10 +52,11 @@ class Pacer:
 
     @contextmanager
     def reading(self):
-        """Around one piece of bus work, charged (`charge`) when it is done."""
-        t = self._clock()
+        """Around one piece of bus work, charged (`charge`) when it is done: the reader thread's own
+        processor time, not the wall time, which on a busy interpreter is mostly the wait for its lock."""
+        t = self._work_clock()
         yield
-        self.charge(self._clock() - t)
+        self.charge(self._work_clock() - t)
 
     def charge(self, seconds: float) -> None:
         """The bus reader spent ``seconds``; pause when it has taken more than its share of a window."""

@@ -1,5 +1,7 @@
 """`companion.pacing.Pacer`: the bus reader keeps to its share of the time only while a fish plans."""
 
+import time
+
 import pytest
 
 from companion.pacing import Pacer
@@ -56,8 +58,19 @@ def test_a_share_outside_0_to_1_is_refused():
 
 def test_reading_charges_the_time_the_work_took():
     clock = Clock()
-    p = Pacer(share=0.5, slice_s=0.002, clock=clock, sleep=clock.sleep)
+    p = Pacer(share=0.5, slice_s=0.002, clock=clock, sleep=clock.sleep, work_clock=clock)
     with p.planning():
         with p.reading():
             clock.t += 0.003
     assert clock.slept == [pytest.approx(0.003)]  # 3 ms of 3: back to half of 6
+
+
+def test_a_reader_waiting_for_the_interpreter_is_not_charged_for_the_wait():
+    clock = Clock()
+    p = Pacer(share=0.05, slice_s=0.002, clock=clock, sleep=clock.sleep)  # bus work on this thread's processor time
+    with p.planning():
+        for _ in range(5):
+            with p.reading():
+                time.sleep(0.01)  # no processor time, as a thread waiting for the interpreter lock
+                clock.t += 0.01
+    assert clock.slept == []
