@@ -22,6 +22,7 @@ a flood, `companion.pacing`); the daemon drains `Bus.inbox` on its own thread.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
 import zenoh
 
 from companion.grid import Cell, GridSpec, path_length
@@ -216,6 +218,17 @@ class Plan:
     @property
     def moving(self) -> bool:
         return self.status == MOVING
+
+    # made once per plan: every fish checks its plan against each plan it hears, and again every few seconds
+    @functools.cached_property
+    def cell_array(self) -> np.ndarray:
+        """``cells`` as an (n, 2) integer array."""
+        return np.asarray(self.cells, np.int64).reshape(-1, 2)
+
+    @functools.cached_property
+    def time_array(self) -> np.ndarray:
+        """``times`` as an array."""
+        return np.asarray(self.times, float)
 
     def payload(self) -> dict:
         """The ``shoal.plan/1`` dict of this plan."""

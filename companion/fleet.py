@@ -88,13 +88,13 @@ class Conflict:
 
 def occupancy(plan: Plan, margin_s: float) -> Reservations:
     """The widened occupancy intervals of a plan (see module docstring), by its ``slack_s`` too."""
-    times = np.asarray(plan.times, float)
+    times = plan.time_array
     margin_s += plan.slack_s
     if plan.moving:
         t_out = np.append(times[1:], math.inf if plan.until is None else plan.until)
     else:
         t_out = np.full(len(times), math.inf)
-    return Reservations(np.asarray(plan.cells, np.int64).reshape(-1, 2), times - margin_s, t_out + margin_s)
+    return Reservations(plan.cell_array, times - margin_s, t_out + margin_s)
 
 
 def committed(plan: Plan, until: float) -> Plan:
@@ -135,35 +135,40 @@ def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
     """The earliest conflict between two timed plans, or None."""
     if set(mine.cells).isdisjoint(other.cells):
         return None  # a vertex conflict and a swap both need a cell in common; most pairs have none
-    occ = {}
-    for cell, lo, hi in occupancy(other, margin_s).intervals():
-        occ.setdefault(cell, []).append((lo, hi))
+    a, b = occupancy(mine, 0.0), occupancy(other, margin_s)
+    # every pair of intervals, one of each plan, in the same cell and overlapping in time
+    both = ((_keys(a.cells)[:, None] == _keys(b.cells)[None, :])
+            & (a.lo[:, None] <= b.hi[None, :]) & (b.lo[None, :] <= a.hi[:, None]))
     found: list[Conflict] = []
-    for cell, lo, hi in occupancy(mine, 0.0).intervals():
-        for olo, ohi in occ.get(cell, ()):
-            if lo <= ohi and olo <= hi:
-                found.append(Conflict("vertex", cell, max(lo, olo), other.fish))
-                break
+    if both.any():
+        i, j = np.nonzero(both)
+        t = np.maximum(a.lo[i], b.lo[j])
+        k = int(np.argmin(t))  # the earliest; of equals, the first cell along this fish's plan
+        found.append(Conflict("vertex", (int(a.cells[i[k], 0]), int(a.cells[i[k], 1])), float(t[k]), other.fish))
     found.extend(_swaps(mine, other))
     return min(found, key=lambda c: c.t) if found else None
 
 
+def _keys(cells: np.ndarray) -> np.ndarray:
+    """One integer per (row, col), equal for equal cells (rows and columns within +-2**31)."""
+    return cells[:, 0] * (1 << 32) + cells[:, 1]
+
+
 def _swaps(a: Plan, b: Plan) -> list[Conflict]:
-    """a moves c1 -> c2 while b moves c2 -> c1 over overlapping step intervals."""
-    if not (a.moving and b.moving):
+    """The earliest of a's steps c1 -> c2 while b steps c2 -> c1 over an overlapping interval."""
+    if not (a.moving and b.moving) or len(a.cells) < 2 or len(b.cells) < 2:
         return []  # a fish that is not moving swaps with nobody
-    steps_b = {}
-    for k in range(len(b.cells) - 1):
-        steps_b.setdefault((tuple(b.cells[k]), tuple(b.cells[k + 1])), []).append((b.times[k], b.times[k + 1]))
-    out = []
-    for k in range(len(a.cells) - 1):
-        c1, c2 = tuple(a.cells[k]), tuple(a.cells[k + 1])
-        if c1 == c2:
-            continue
-        for lo, hi in steps_b.get((c2, c1), ()):
-            if a.times[k] <= hi and lo <= a.times[k + 1]:
-                out.append(Conflict("swap", c1, max(a.times[k], lo), b.fish))
-    return out
+    ka, kb = _keys(a.cell_array), _keys(b.cell_array)
+    ta, tb = a.time_array, b.time_array
+    # step i of a (ka[i] -> ka[i + 1], not a wait) against step k of b backwards (kb[k + 1] -> kb[k])
+    both = ((ka[:-1, None] == kb[None, 1:]) & (ka[1:, None] == kb[None, :-1]) & (ka[:-1] != ka[1:])[:, None]
+            & (ta[:-1, None] <= tb[None, 1:]) & (tb[None, :-1] <= ta[1:, None]))
+    if not both.any():
+        return []
+    i, k = np.nonzero(both)
+    t = np.maximum(ta[i], tb[k])
+    j = int(np.argmin(t))
+    return [Conflict("swap", (int(a.cell_array[i[j], 0]), int(a.cell_array[i[j], 1])), float(t[j]), b.fish)]
 
 
 def outranks(a_priority: int, a_id: int, b_priority: int, b_id: int) -> bool:

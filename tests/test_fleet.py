@@ -4,8 +4,11 @@ import dataclasses
 import json
 import math
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from companion.bus import Plan
-from companion.fleet import TRAIL_S, FleetState, committed, first_conflict, occupancy, outranks
+from companion.fleet import TRAIL_S, FleetState, _swaps, committed, first_conflict, occupancy, outranks
 from companion.track import stops, timed_track
 
 
@@ -280,3 +283,48 @@ def test_a_fish_that_is_not_moving_holds_all_its_cells_for_good():
 
     assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), p) == []
     assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), dataclasses.replace(p, status="planned")) != []
+
+
+def conflict_by_hand(mine: Plan, other: Plan, margin_s: float, swaps_only: bool = False):
+    """The earliest conflict, read interval by interval and step by step (of equal times, the first
+    vertex conflict along ``mine``, then the first swap)."""
+    occ = occupancy(other, margin_s).intervals()
+    found = []
+    for cell, lo, hi in () if swaps_only else occupancy(mine, 0.0).intervals():
+        t = min((max(lo, olo) for c, olo, ohi in occ if c == cell and lo <= ohi and olo <= hi), default=None)
+        if t is not None:
+            found.append(("vertex", cell, t))
+    if mine.moving and other.moving:
+        for i in range(len(mine.cells) - 1):
+            c1, c2 = mine.cells[i], mine.cells[i + 1]
+            for k in range(len(other.cells) - 1):
+                if c1 != c2 and other.cells[k] == c2 and other.cells[k + 1] == c1 and \
+                        mine.times[i] <= other.times[k + 1] and other.times[k] <= mine.times[i + 1]:
+                    found.append(("swap", c1, max(mine.times[i], other.times[k])))
+    return min(found, key=lambda f: f[2]) if found else None
+
+
+@st.composite
+def small_plans(draw, fish):
+    n = draw(st.integers(1, 8))
+    cells = [(draw(st.integers(0, 3)), draw(st.integers(0, 3)))]
+    for _ in range(n - 1):  # steps to a neighbour, or waits
+        r, c = cells[-1]
+        cells.append((r + draw(st.integers(-1, 1)), c + draw(st.integers(-1, 1))))
+    t, times = draw(st.floats(0.0, 5.0)), []
+    for _ in cells:
+        times.append(t)
+        t += draw(st.sampled_from([0.5, 1.0, 1.4]))
+    status = draw(st.sampled_from(["planned", "planned", "holding"]))
+    return Plan("f", fish, 1, 0.0, status, cells[0], cells[-1], tuple(cells), tuple(times),
+                until=draw(st.one_of(st.none(), st.just(t))))
+
+
+@settings(max_examples=300, deadline=None)
+@given(small_plans(1), small_plans(2), st.sampled_from([0.0, 0.5, 1.8]))
+def test_first_conflict_is_the_earliest_of_every_pair_of_intervals_and_steps(mine, other, margin_s):
+    c = first_conflict(mine, other, margin_s)
+    assert (None if c is None else (c.kind, c.cell, c.t)) == conflict_by_hand(mine, other, margin_s)
+    # a swap mostly comes with a vertex conflict as early: the steps on their own
+    swap = min(_swaps(mine, other), key=lambda c: c.t, default=None)
+    assert (None if swap is None else (swap.kind, swap.cell, swap.t)) == conflict_by_hand(mine, other, 0.0, True)

@@ -50,6 +50,8 @@ class Hazards:
 
     def __init__(self, cfg: FleetConfig, mem: FishMemory, world: WorldView, fleet: FleetState):
         self.cfg, self.mem, self.world, self.fleet = cfg, mem, world, fleet
+        # (own plan's seq, {(fish, seq, slack): whether the two plans keep clear}) (`_keeps_clear`)
+        self._clear_of: tuple[int | None, dict] = (None, {})
 
     def on_sonar(self, e: ev.SonarReadings) -> list:
         # the other fish's echoes are fish, not obstacles: round where they are, or where they have
@@ -201,8 +203,25 @@ class Hazards:
         # each of its plans skipped because the next is in by the time this one is read
         latest = self.fleet.latest_plan(other.fish)
         other = latest if latest is not None and latest.seq > other.seq else other
+        if self._keeps_clear(view, other):
+            return []
         bound = self.fleet.binding(self.mem.fish.id, self.mem.plan, other, self.mem.commit_until(view.fleet_s), view.mono_s)
         return [] if bound is None else self.react_to(view, bound)
+
+    def _keeps_clear(self, view: ev.VehicleView, other: bus.Plan) -> bool:
+        """Whether all of this fish's plan keeps clear of all of ``other``, and so every part of it of every
+        part that binds it: worked out once per pair of plans, not at every fleet check."""
+        full = self.fleet.respected(self.mem.fish.id, other, view.mono_s, commit_until=math.inf)
+        if full is None:
+            return False
+        own = self.mem.plan.seq
+        if self._clear_of[0] != own:
+            self._clear_of = (own, {})
+        key = (full.fish, full.seq, full.slack_s)
+        clear = self._clear_of[1].get(key)
+        if clear is None:
+            clear = self._clear_of[1][key] = first_conflict(self.mem.plan, full, check_margin(self.mem.margin_s)) is None
+        return clear
 
     def react_to(self, view: ev.VehicleView, bound: bus.Plan) -> list:
         """Replan when the plan ahead runs into ``bound`` (what of another fish's plan binds this one);
