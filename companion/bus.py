@@ -22,7 +22,6 @@ a flood, `companion.pacing`); the daemon drains `Bus.inbox` on its own thread.
 
 from __future__ import annotations
 
-import functools
 import json
 import logging
 import math
@@ -219,16 +218,26 @@ class Plan:
     def moving(self) -> bool:
         return self.status == MOVING
 
-    # made once per plan: every fish checks its plan against each plan it hears, and again every few seconds
-    @functools.cached_property
+    # Made once per plan: every fish checks its plan against each plan it hears, and again every few
+    # seconds. Not functools.cached_property, which (up to Python 3.11) takes one lock for all plans:
+    # 64 fish's threads queued on it. Two threads that make one at once make the same array.
+    @property
     def cell_array(self) -> np.ndarray:
         """``cells`` as an (n, 2) integer array."""
-        return np.asarray(self.cells, np.int64).reshape(-1, 2)
+        a = self.__dict__.get("_cell_array")
+        if a is None:
+            a = np.asarray(self.cells, np.int64).reshape(-1, 2)
+            object.__setattr__(self, "_cell_array", a)
+        return a
 
-    @functools.cached_property
+    @property
     def time_array(self) -> np.ndarray:
         """``times`` as an array."""
-        return np.asarray(self.times, float)
+        a = self.__dict__.get("_time_array")
+        if a is None:
+            a = np.asarray(self.times, float)
+            object.__setattr__(self, "_time_array", a)
+        return a
 
     def payload(self) -> dict:
         """The ``shoal.plan/1`` dict of this plan."""

@@ -50,7 +50,7 @@ class Hazards:
 
     def __init__(self, cfg: FleetConfig, mem: FishMemory, world: WorldView, fleet: FleetState):
         self.cfg, self.mem, self.world, self.fleet = cfg, mem, world, fleet
-        # (own plan's seq, {(fish, seq, slack): whether the two plans keep clear}) (`_keeps_clear`)
+        # (own plan's seq, {(id, slack): (another fish's plan, whether the two keep clear)}) (`_keeps_clear`)
         self._clear_of: tuple[int | None, dict] = (None, {})
 
     def on_sonar(self, e: ev.SonarReadings) -> list:
@@ -217,11 +217,14 @@ class Hazards:
         own = self.mem.plan.seq
         if self._clear_of[0] != own:
             self._clear_of = (own, {})
-        key = (full.fish, full.seq, full.slack_s)
-        clear = self._clear_of[1].get(key)
-        if clear is None:
-            clear = self._clear_of[1][key] = first_conflict(self.mem.plan, full, check_margin(self.mem.margin_s)) is None
-        return clear
+        # by the plan itself (kept, so that its id is not another's): a fish not heard holds a plan of
+        # the same seq as its last one (`companion.busloss`)
+        key = (id(other), full.slack_s)
+        known = self._clear_of[1].get(key)
+        if known is None or known[0] is not other:
+            known = self._clear_of[1][key] = (
+                other, first_conflict(self.mem.plan, full, check_margin(self.mem.margin_s)) is None)
+        return known[1]
 
     def react_to(self, view: ev.VehicleView, bound: bus.Plan) -> list:
         """Replan when the plan ahead runs into ``bound`` (what of another fish's plan binds this one);
