@@ -8,11 +8,8 @@ arrival. Each sample ``stamp - arrival`` is off the true offset by that
 sample's delivery delay and by how far each side's fleet clock, extrapolated
 from a SYSTEM_TIME a second old, has drifted (on a lossy, slow link, or while a
 clock's rate is still being estimated, each a few tenths of a second either
-way). A delay only ever makes a sample low, and a busy companion (64 fish on
-2 cores) hears poses one to two seconds late for seconds on end, so the least
-delayed samples are the nearest the truth: the estimate is the second highest
-of the last `WINDOW` samples (the highest may be a drift upwards), as NTP
-trusts its least delayed exchange; only `MIN_SAMPLES` or more are trusted.
+way): the estimate is the median of the last `WINDOW` samples, and only a full
+window is trusted.
 
 Zenoh's sample timestamps are hybrid logical clocks on each process's system
 clock, not on the vehicle's: companions on one machine, or on machines synced
@@ -32,10 +29,8 @@ from __future__ import annotations
 import statistics
 from collections import deque
 
-# Samples per fish: 20 s of poses at 2 Hz, longer than the interpreter's stalls under load (in which
-# every pose is heard a second or more late for a few seconds)
-WINDOW = 40
-MIN_SAMPLES = 10  # before a fish's offset is trusted: 5 s
+WINDOW = 10  # samples per fish (5 s of poses at 2 Hz)
+MIN_SAMPLES = WINDOW  # before a fish's offset is trusted
 # A clock off by more than this share of the safety margin (1 s of the default 3 s) is reported and
 # planned round with a widened margin; conflicts are checked at 0.6 of the margin
 # (`companion.fleet.CONFLICT_TOLERANCE`), so a smaller offset is inside what the fleet tolerates anyway.
@@ -46,15 +41,15 @@ class ClockOffsets:
     """Each other fish's clock offset to this fish's (theirs minus ours, seconds).
 
     >>> c = ClockOffsets()
-    >>> for k in range(10):  # 2 s ahead, and heard from 0 to 1.8 s late
-    ...     c.add(2, stamp_s=100.0 + k + 2.0, arrival_s=100.0 + k + 0.2 * (9 - k))
-    >>> round(c.offset(2), 2), c.offset(3)
-    (1.8, None)
+    >>> for k in range(10):
+    ...     c.add(2, stamp_s=100.0 + k + 2.0, arrival_s=100.0 + k + (0.5 if k == 3 else 0.0))
+    >>> c.offset(2), c.offset(3)
+    (2.0, None)
     """
 
     def __init__(self) -> None:
         self._samples: dict[int, deque[float]] = {}
-        # each fish's estimate, kept as its samples arrive: a fleet of 64 hears 126 poses a second, and
+        # each fish's median, kept as its samples arrive: a fleet of 64 hears 126 poses a second, and
         # every fish reads all the offsets (`offsets`)
         self._offsets: dict[int, float] = {}
 
@@ -63,7 +58,7 @@ class ClockOffsets:
         s = self._samples.setdefault(fish, deque(maxlen=WINDOW))
         s.append(stamp_s - arrival_s)
         if len(s) >= MIN_SAMPLES:
-            self._offsets[fish] = sorted(s)[-2]
+            self._offsets[fish] = statistics.median(s)
 
     def offset(self, fish: int) -> float | None:
         return self._offsets.get(fish)

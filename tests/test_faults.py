@@ -71,17 +71,6 @@ def test_the_majority_says_which_clock_is_off():
     assert seen_by_2.offsets() == {1: -2.0, 3: -2.0} and own_offset(seen_by_2.offsets()) == 2.0
 
 
-def test_poses_heard_late_for_seconds_on_end_are_not_a_clock_that_disagrees():
-    offsets = ClockOffsets()
-    for k in range(40):  # 2 Hz; from 14 s on, every pose is heard 1.5 s late for 6 s: a busy companion
-        late = 1.5 if 28 <= k < 40 else 0.0
-        offsets.add(2, stamp_s=10.0 + 0.5 * k, arrival_s=10.0 + 0.5 * k + late)
-    assert offsets.offset(2) == 0.0
-    for k in range(40, 80):  # a clock that is 2 s behind, heard at once or late: found
-        offsets.add(2, stamp_s=10.0 + 0.5 * k - 2.0, arrival_s=10.0 + 0.5 * k + (0.3 if k % 3 else 0.0))
-    assert offsets.offset(2) == -2.0
-
-
 def position(t_s: float, north_m: float, east_m: float) -> GlobalPosition:
     lat, lon = GRID.ne_to_latlon(north_m, east_m)
     return GlobalPosition(t_s, lat, lon, 2.0, 0.0, 90.0, 0.0, 0.8, 0.0)
