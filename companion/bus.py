@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-import numpy as np
 import zenoh
 
 from companion.grid import Cell, GridSpec, path_length
@@ -217,27 +216,6 @@ class Plan:
     @property
     def moving(self) -> bool:
         return self.status == MOVING
-
-    # Made once per plan: every fish checks its plan against each plan it hears, and again every few
-    # seconds. Not functools.cached_property, which (up to Python 3.11) takes one lock for all plans:
-    # 64 fish's threads queued on it. Two threads that make one at once make the same array.
-    @property
-    def cell_array(self) -> np.ndarray:
-        """``cells`` as an (n, 2) integer array."""
-        a = self.__dict__.get("_cell_array")
-        if a is None:
-            a = np.asarray(self.cells, np.int64).reshape(-1, 2)
-            object.__setattr__(self, "_cell_array", a)
-        return a
-
-    @property
-    def time_array(self) -> np.ndarray:
-        """``times`` as an array."""
-        a = self.__dict__.get("_time_array")
-        if a is None:
-            a = np.asarray(self.times, float)
-            object.__setattr__(self, "_time_array", a)
-        return a
 
     def payload(self) -> dict:
         """The ``shoal.plan/1`` dict of this plan."""

@@ -86,15 +86,27 @@ class Conflict:
         return f"{self.kind} conflict with fish {self.other} at {list(self.cell)} t={self.t:.1f}"
 
 
+def track_arrays(plan: Plan) -> tuple[np.ndarray, np.ndarray]:
+    """A plan's cells, as an (n, 2) integer array, and its times: made once per plan and kept on it, as
+    every fish checks its plan against each plan it hears and again every few seconds. (Not with
+    functools.cached_property, which up to Python 3.11 takes one lock for every plan: 64 fish's threads
+    queued on it. Two threads that make them at once make the same arrays.)"""
+    arrays = plan.__dict__.get("_track_arrays")
+    if arrays is None:
+        arrays = (np.asarray(plan.cells, np.int64).reshape(-1, 2), np.asarray(plan.times, float))
+        object.__setattr__(plan, "_track_arrays", arrays)
+    return arrays
+
+
 def occupancy(plan: Plan, margin_s: float) -> Reservations:
     """The widened occupancy intervals of a plan (see module docstring), by its ``slack_s`` too."""
-    times = plan.time_array
+    cells, times = track_arrays(plan)
     margin_s += plan.slack_s
     if plan.moving:
         t_out = np.append(times[1:], math.inf if plan.until is None else plan.until)
     else:
         t_out = np.full(len(times), math.inf)
-    return Reservations(plan.cell_array, times - margin_s, t_out + margin_s)
+    return Reservations(cells, times - margin_s, t_out + margin_s)
 
 
 def committed(plan: Plan, until: float) -> Plan:
@@ -158,8 +170,8 @@ def _swaps(a: Plan, b: Plan) -> list[Conflict]:
     """The earliest of a's steps c1 -> c2 while b steps c2 -> c1 over an overlapping interval."""
     if not (a.moving and b.moving) or len(a.cells) < 2 or len(b.cells) < 2:
         return []  # a fish that is not moving swaps with nobody
-    ka, kb = _keys(a.cell_array), _keys(b.cell_array)
-    ta, tb = a.time_array, b.time_array
+    (ca, ta), (cb, tb) = track_arrays(a), track_arrays(b)
+    ka, kb = _keys(ca), _keys(cb)
     # step i of a (ka[i] -> ka[i + 1], not a wait) against step k of b backwards (kb[k + 1] -> kb[k])
     both = ((ka[:-1, None] == kb[None, 1:]) & (ka[1:, None] == kb[None, :-1]) & (ka[:-1] != ka[1:])[:, None]
             & (ta[:-1, None] <= tb[None, 1:]) & (tb[None, :-1] <= ta[1:, None]))
@@ -168,7 +180,7 @@ def _swaps(a: Plan, b: Plan) -> list[Conflict]:
     i, k = np.nonzero(both)
     t = np.maximum(ta[i], tb[k])
     j = int(np.argmin(t))
-    return [Conflict("swap", (int(a.cell_array[i[j], 0]), int(a.cell_array[i[j], 1])), float(t[j]), b.fish)]
+    return [Conflict("swap", (int(ca[i[j], 0]), int(ca[i[j], 1])), float(t[j]), b.fish)]
 
 
 def outranks(a_priority: int, a_id: int, b_priority: int, b_id: int) -> bool:
