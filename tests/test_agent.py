@@ -234,6 +234,26 @@ def test_a_fish_waits_for_the_fish_ahead_as_long_as_they_keep_getting_going(tmp_
     assert kinds(f.run(f.handle(ev.ClockTick)))[:1] == ["PlanRoute"]
 
 
+@pytest.mark.parametrize("column, plans_now", [(0, True), (1, False)])
+def test_a_fish_waiting_for_its_turn_plans_at_once_when_a_plan_comes_through_where_it_waits(
+        tmp_path, column, plans_now):
+    three = FLEET + '[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:3"\ngoal = [4, 9]\n'
+    f = Fish(tmp_path, fish_id=3, fleet_toml=three)
+    f.rc = (4.5, 0.5)  # at the centre of [4, 0]: that cell is all it holds
+    for ahead in (1, 2):
+        f.fleet.set_alive(ahead, True)  # both up, fish 2 not planned yet
+    assert f.set_off() == []
+    # fish 1 comes down a column to [9, column] half a minute from now: through [4, 0], or next to it
+    down = Plan("t", 1, 1, T0, "planned", (0, column), (9, column), tuple((r, column) for r in range(10)),
+                tuple(T0 + 30.0 + 1.25 * r for r in range(10)))
+    f.fleet.update_plan(down)
+    f.t = 1.0
+    done = f.run(f.handle(ev.ClockTick))
+    assert (kinds(done)[:1] == ["PlanRoute"]) is plans_now
+    if plans_now:
+        assert done[0].respected == (down,)
+
+
 def test_a_conflict_with_a_higher_priority_plan_is_replanned_before_it_happens(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
     assert f.core.plan.cells == tuple((2, c) for c in range(10))  # along row 2, 1.25 s a cell

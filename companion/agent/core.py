@@ -38,9 +38,10 @@ from companion.agent.hazards import FLEET_CHECK_S, Hazards
 from companion.agent.memory import FishMemory, FishState
 from companion.agent.voyage import Voyage
 from companion.config import FishConfig, FleetConfig
-from companion.fleet import FleetState
+from companion.fleet import Conflict, FleetState, check_margin, first_conflict
+from companion.grid import cells_near
 from companion.mavlink import MODE_AUTO
-from companion.track import distance_to_track, nearest_index
+from companion.track import TRACK_HALFWIDTH_CELLS, distance_to_track, nearest_index
 from companion.world import WorldView
 
 POSE_PERIOD_S = 0.5
@@ -164,6 +165,11 @@ class FishCore:
         if len(waiting) < self._ahead:
             self._got_going = now
         self._ahead = len(waiting)
+        coming = self._coming_through(view) if waiting else None
+        if coming is not None:
+            # no plan is made round a fish that has none: waiting for its turn, it would be run into
+            self.mem.log.info("planning before fish %s: %s", ", ".join(map(str, waiting)), coming)
+            waiting = []
         if waiting and now < self.start_by:
             return
         if waiting and now < max(self.start_by, self._got_going) + START_WAIT_S and \
@@ -174,6 +180,20 @@ class FishCore:
                              ", ".join(map(str, waiting)), now - self.start_by + START_WAIT_S)
         self.start_by = None
         self.mem.replan.request("start", now=0.0, urgent_at=-math.inf)
+
+    def _coming_through(self, view: ev.VehicleView) -> Conflict | None:
+        """The first conflict of another fish's plan with where this fish waits for its first plan (the
+        cells round it, for good), or None: in a fleet that swaps places, the first fish come to the
+        cells where the last ones wait, long before those are due to plan on a loaded machine."""
+        if view.fleet_s is None or view.state.position is None:
+            return None
+        here = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
+        still = bus.still_plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, "holding", self.mem.cell(view),
+                               here, self.mem.goal, self.mem.spec, 0)
+        margin = check_margin(self.mem.margin_s)
+        found = (first_conflict(still, other, margin) for other in self.fleet.latest_plans(exclude=self.mem.fish.id)
+                 if other.moving)
+        return min((c for c in found if c is not None), key=lambda c: c.t, default=None)
 
     def _on_link_check(self, e: ev.LinkCheck) -> list:
         """Lost -> back and back; a fish that was moving replans when it is back."""
