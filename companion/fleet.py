@@ -19,8 +19,9 @@ The rules, each with the hazard it prevents:
   that outranks it has published one (prioritised planning, as in Silver's
   cooperative A*), so the fleet's first plans need no replans among
   themselves (`FleetState.waiting_for`); except a fish that another fish's
-  plan comes through while it waits: nobody plans round a fish with no plan,
-  so it plans at once, round the plans there are, and gets out of the way.
+  plan comes through soon while it waits: nobody plans round a fish with no
+  plan, so it plans at once, round the plans there are, and gets out of the
+  way (`companion.agent.core.JUMP_QUEUE_S`).
 * **Priority**: a fish plans round all of the plans of every fish with a
   higher priority (lower number first, ties by lower id) and of every fish
   that is not moving (holding, no path, reached, or a lost fish's last plan

@@ -234,18 +234,20 @@ def test_a_fish_waits_for_the_fish_ahead_as_long_as_they_keep_getting_going(tmp_
     assert kinds(f.run(f.handle(ev.ClockTick)))[:1] == ["PlanRoute"]
 
 
-@pytest.mark.parametrize("column, plans_now", [(0, True), (1, False)])
-def test_a_fish_waiting_for_its_turn_plans_at_once_when_a_plan_comes_through_where_it_waits(
-        tmp_path, column, plans_now):
+@pytest.mark.parametrize("column, arrive_s, plans_now", [(0, 29.0, True), (0, 31.0, False), (1, 29.0, False)])
+def test_a_fish_waiting_for_its_turn_plans_at_once_when_a_plan_comes_through_where_it_waits_soon(
+        tmp_path, column, arrive_s, plans_now):
     three = FLEET + '[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:3"\ngoal = [4, 9]\n'
     f = Fish(tmp_path, fish_id=3, fleet_toml=three)
     f.rc = (4.5, 0.5)  # at the centre of [4, 0]: that cell is all it holds
     for ahead in (1, 2):
         f.fleet.set_alive(ahead, True)  # both up, fish 2 not planned yet
     assert f.set_off() == []
-    # fish 1 comes down a column to [9, column] half a minute from now: through [4, 0], or next to it
+    # fish 1 comes down a column, through [4, 0] or next to it, arrive_s after the tick below (less
+    # the margin it is checked with: 0.6 of 3 s)
+    at4 = T0 + 1.0 + arrive_s + 1.8
     down = Plan("t", 1, 1, T0, "planned", (0, column), (9, column), tuple((r, column) for r in range(10)),
-                tuple(T0 + 30.0 + 1.25 * r for r in range(10)))
+                tuple(at4 + 1.25 * (r - 4) for r in range(10)))
     f.fleet.update_plan(down)
     f.t = 1.0
     done = f.run(f.handle(ev.ClockTick))

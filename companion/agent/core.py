@@ -54,6 +54,9 @@ REACHED_RADIUS_CELLS = 0.5
 # off one after the other, seconds apart on a loaded machine, still set off in order.
 START_WAIT_S = 15.0
 RESUME_DOWNLOAD_S = 10.0
+# A fish waiting for its turn plans at once when another fish's plan comes through where it waits this
+# soon (fleet seconds): time to plan, upload on a loaded machine (up to 10 s), set off and swim clear.
+JUMP_QUEUE_S = 30.0
 # A fish more than this share of the safety margin late or early (measured on its waypoint
 # schedule) republishes its plan re-timed: with every fish within it of its published plan, plans
 # that keep CONFLICT_TOLERANCE of the margin apart keep the fish 0.6 - 2/6 = 0.27 margins apart
@@ -81,6 +84,8 @@ class FishCore:
         self.start_by: float | None = None  # monotonic: waiting to plan the first route until then at most
         self._ahead = math.inf  # how many fish ahead had no first plan at the last check
         self._got_going = -math.inf  # monotonic: when one more of them last published its first plan
+        # id -> (another fish's plan, its first conflict with where this fish waits) (`_coming_through`)
+        self._through: dict[int, tuple[bus.Plan, Conflict | None]] = {}
         h, v = self.hazards, self.voyage
         self._handlers = {
             ev.HeartbeatHeard: self._on_heartbeat, ev.PositionValid: self._on_position_valid,
@@ -178,22 +183,29 @@ class FishCore:
         if waiting:
             self.mem.log.warning("no plan from fish %s after %.0f s: planning without them",
                              ", ".join(map(str, waiting)), now - self.start_by + START_WAIT_S)
-        self.start_by = None
+        self.start_by, self._through = None, {}
         self.mem.replan.request("start", now=0.0, urgent_at=-math.inf)
 
     def _coming_through(self, view: ev.VehicleView) -> Conflict | None:
-        """The first conflict of another fish's plan with where this fish waits for its first plan (the
-        cells round it, for good), or None: in a fleet that swaps places, the first fish come to the
-        cells where the last ones wait, long before those are due to plan on a loaded machine."""
+        """The first conflict, within `JUMP_QUEUE_S`, of another fish's plan with where this fish waits for
+        its first plan (the cells round it, for good), or None: in a fleet that swaps places, the first
+        fish come to the cells where the last ones wait, long before those are due to plan on a loaded
+        machine. (Not at once for a conflict further off: setting off in order spreads the fleet out.)"""
         if view.fleet_s is None or view.state.position is None:
             return None
         here = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
         still = bus.still_plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, "holding", self.mem.cell(view),
                                here, self.mem.goal, self.mem.spec, 0)
-        margin = check_margin(self.mem.margin_s)
-        found = (first_conflict(still, other, margin) for other in self.fleet.latest_plans(exclude=self.mem.fish.id)
-                 if other.moving)
-        return min((c for c in found if c is not None), key=lambda c: c.t, default=None)
+        margin, found = check_margin(self.mem.margin_s), []
+        for other in self.fleet.latest_plans(exclude=self.mem.fish.id):
+            if not other.moving:
+                continue
+            known = self._through.get(id(other))
+            if known is None or known[0] is not other:  # the fish does not move: one check per plan
+                known = self._through[id(other)] = (other, first_conflict(still, other, margin))
+            if known[1] is not None and known[1].t - view.fleet_s <= JUMP_QUEUE_S:
+                found.append(known[1])
+        return min(found, key=lambda c: c.t, default=None)
 
     def _on_link_check(self, e: ev.LinkCheck) -> list:
         """Lost -> back and back; a fish that was moving replans when it is back."""
