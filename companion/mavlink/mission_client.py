@@ -1,14 +1,17 @@
 """Mission transfers over a live link: the sans-IO machines of `companion.mavlink.mission`, driven.
 
 One transfer runs at a time per link. The reader thread hands every
-mission-protocol message to `MissionClient.deliver`; the thread that asked for
-the transfer feeds them to the machine and sends what it answers.
+mission-protocol message to `MissionClient.deliver`, which feeds it to the
+machine and sends what it answers at once; the thread that asked for the
+transfer drives the machine's timers and waits for the end. Answering on the
+reader thread saves a hand-over between threads per item: in a companion of 64
+fish, each thread waits its turn for the interpreter, and an upload of 40 items
+took seconds, while the fish swam its old mission.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Sequence
@@ -53,14 +56,28 @@ class MissionClient:
         self.name = name
         self.endpoints = endpoints
         self._conn = conn
-        self._lock = threading.Lock()
-        self._inbox: queue.Queue | None = None
+        self._lock = threading.Lock()  # one transfer at a time
+        self._step = threading.Lock()  # one thread drives the machine at a time
+        self._machine = None  # the transfer running, if any
+        self._ended = threading.Event()
 
     def deliver(self, msg, now: float) -> None:
-        """Hand a mission-protocol message (reader thread) to the transfer running, if any."""
-        inbox = self._inbox
-        if inbox is not None:
-            inbox.put(msg)
+        """Feed a mission-protocol message (reader thread) to the transfer running, if any, and send
+        its answer."""
+        with self._step:
+            machine = self._machine
+            if machine is None or machine.done:
+                return
+            self._send(machine.on_message(msg, now))
+            if machine.done:
+                self._ended.set()
+
+    def _send(self, msgs) -> None:
+        """Send a machine's answer; a closed link ends the transfer (the waiting thread raises)."""
+        try:
+            self._conn.send_all(msgs)
+        except LinkError:
+            self._ended.set()
 
     def upload(self, items: Sequence[MissionItem], timeout_s: float, mission_type: int = MISSION_TYPE) -> UploadResult:
         """Upload a whole mission (seq 0 first), or the items of ``mission_type``, with `MissionUpload`; block
@@ -108,27 +125,29 @@ class MissionClient:
         return machine.items
 
     def _run(self, machine, timeout_s: float) -> None:
-        """Drive a mission state machine with the messages the reader routes here, until done or timeout."""
+        """Drive a mission state machine until done or timeout: its timers here, the messages the reader
+        routes here on the reader's thread (`deliver`)."""
         with self._lock:
-            inbox: queue.Queue = queue.Queue()
-            self._inbox = inbox
-            try:
-                start = time.monotonic()
+            start = time.monotonic()
+            self._ended.clear()
+            with self._step:
                 self._conn.send_all(machine.start(start))
+                self._machine = machine
+            try:
                 while not machine.done:
                     now = time.monotonic()
                     if self._conn.closing.is_set():
                         raise LinkError(f"{self.name}: link closed during a mission transfer")
                     if now - start >= timeout_s:
                         return
-                    try:
-                        msg = inbox.get(timeout=min(TRANSFER_POLL_S, start + timeout_s - now))
-                        self._conn.send_all(machine.on_message(msg, time.monotonic()))
-                    except queue.Empty:
-                        pass
-                    self._conn.send_all(machine.poll(time.monotonic()))
+                    if self._ended.wait(min(TRANSFER_POLL_S, start + timeout_s - now)):
+                        continue
+                    with self._step:
+                        if not machine.done:
+                            self._send(machine.poll(time.monotonic()))
             finally:
-                self._inbox = None
+                with self._step:
+                    self._machine = None
 
 
 _KINDS = {MISSION_TYPE: "mission", mavlink.MAV_MISSION_TYPE_FENCE: "fence", mavlink.MAV_MISSION_TYPE_RALLY: "rally"}
