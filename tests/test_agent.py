@@ -218,19 +218,24 @@ def fish_2_after_fish_1(tmp_path) -> Fish:
     return f
 
 
-def test_a_fish_waits_for_the_fish_ahead_as_long_as_they_keep_getting_going(tmp_path):
-    three = FLEET + '[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:3"\ngoal = [4, 9]\n'
-    f = Fish(tmp_path, fish_id=3, fleet_toml=three)
-    f.rc = (4.5, 0.5)
-    for ahead in (1, 2):
-        f.fleet.set_alive(ahead, True)  # both up, neither planned yet
+def test_a_fish_waits_for_each_fish_ahead_15_s_from_when_it_comes_first_in_line(tmp_path):
+    four = FLEET + ('[[fish]]\nid = 3\nconnection = "tcp:127.0.0.1:3"\ngoal = [4, 9]\n'
+                    '[[fish]]\nid = 4\nconnection = "tcp:127.0.0.1:4"\ngoal = [6, 9]\n')
+    f = Fish(tmp_path, fish_id=4, fleet_toml=four)
+    f.rc = (6.5, 0.5)
+    for ahead in (1, 2, 3):
+        f.fleet.set_alive(ahead, True)  # all up, none planned yet
     assert f.set_off() == []
-    f.t = 20.0  # past the first 15 s, fish 1 gets going: fish 3 waits another 15 s for fish 2, which is up
-    f.fleet.update_plan(Plan("t", 1, 1, T0 + 20.0, "reached", (0, 9), (0, 9), ((0, 9),), (T0 + 20.0,)))
+    f.t = 10.0  # fish 1 gets going: fish 2 is first in line from now
+    f.fleet.update_plan(Plan("t", 1, 1, T0 + 10.0, "reached", (0, 9), (0, 9), ((0, 9),), (T0 + 10.0,)))
     assert f.run(f.handle(ev.ClockTick)) == []
-    f.t = 34.9  # (without fish 1 getting going, 30 s would have been all)
+    f.t = 24.9
     assert f.run(f.handle(ev.ClockTick)) == []
-    f.t = 35.1  # 15 s since the last fish ahead got going: fish 2 is not waited for any longer
+    f.t = 25.0  # 15 s first in line: fish 2 is no longer waited for, fish 3 is, from now
+    assert f.run(f.handle(ev.ClockTick)) == []
+    f.t = 39.9
+    assert f.run(f.handle(ev.ClockTick)) == []
+    f.t = 40.0
     assert kinds(f.run(f.handle(ev.ClockTick)))[:1] == ["PlanRoute"]
 
 

@@ -49,8 +49,8 @@ PLAN_REPEAT_S = 2.0
 STATUS_PERIOD_S = 5.0
 REACHED_RADIUS_CELLS = 0.5
 # The first plan waits for the plans of the fish that outrank this one (`FleetState.waiting_for`),
-# at most this long (monotonic seconds), then for those that are up as long as one more of them gets
-# going in this long: a fish that is offline does not keep the fleet in port, and 64 fish that set
+# at most this long (monotonic seconds), then for those that are up, each at most this long from when
+# it came first in line: a fish that is offline does not keep the fleet in port, and 64 fish that set
 # off one after the other, seconds apart on a loaded machine, still set off in order.
 START_WAIT_S = 15.0
 RESUME_DOWNLOAD_S = 10.0
@@ -82,8 +82,8 @@ class FishCore:
         self.clockwatch = ClockWatch(self.mem, fleet, self.hazards)
         self._before_lost = FishState.CONNECTING
         self.start_by: float | None = None  # monotonic: waiting to plan the first route until then at most
-        self._ahead = math.inf  # how many fish ahead had no first plan at the last check
-        self._got_going = -math.inf  # monotonic: when one more of them last published its first plan
+        self._head: tuple[int | None, float] = (None, 0.0)  # the first fish in line ahead, and since when (monotonic)
+        self._skipped: set[int] = set()  # fish ahead no longer waited for
         # id -> (another fish's plan, its first conflict with where this fish waits) (`_coming_through`)
         self._through: dict[int, tuple[bus.Plan, Conflict | None]] = {}
         h, v = self.hazards, self.voyage
@@ -145,7 +145,7 @@ class FishCore:
     def _wait_to_start(self, view: ev.VehicleView) -> list:
         self.start_by = view.mono_s + START_WAIT_S
         waiting = self.fleet.waiting_for(self.mem.fish.id)
-        self._ahead, self._got_going = len(waiting), -math.inf
+        self._head, self._skipped = (None, view.mono_s), set()
         if waiting:
             self.mem.log.info("first plan after those of fish %s", ", ".join(map(str, waiting)))
         return []
@@ -160,29 +160,28 @@ class FishCore:
         """Plan the first route once every fish that outranks this one has a plan.
 
         After `START_WAIT_S` only the fish that are up (heard from, on the bus)
-        are waited for, `START_WAIT_S` longer, and again each time one more of
-        the fish ahead publishes its first plan: one fish offline must not make
-        all the others time out together and plan at once, and a long fleet
-        that gets going slowly must not either.
+        are waited for, and the first of them in line only `START_WAIT_S` from
+        when it came first, then no longer: one fish offline or slow to get
+        going must not keep the others in port, nor make all those behind it
+        time out together and plan at once, each without the others' plans.
         """
         now = view.mono_s
-        waiting = self.fleet.waiting_for(self.mem.fish.id)
-        if len(waiting) < self._ahead:
-            self._got_going = now
-        self._ahead = len(waiting)
+        live = now >= self.start_by
+        waiting = [f for f in self.fleet.waiting_for(self.mem.fish.id, live_only=live) if f not in self._skipped]
+        if waiting and waiting[0] != self._head[0]:
+            self._head = (waiting[0], now)
+        if waiting and live and now - self._head[1] >= START_WAIT_S:
+            self.mem.log.warning("no plan from fish %d in %.0f s: not waiting for it any longer",
+                                 waiting[0], now - self._head[1])
+            self._skipped.add(waiting.pop(0))
+            self._head = (waiting[0] if waiting else None, now)
         coming = self._coming_through(view) if waiting else None
         if coming is not None:
             # no plan is made round a fish that has none: waiting for its turn, it would be run into
             self.mem.log.info("planning before fish %s: %s", ", ".join(map(str, waiting)), coming)
             waiting = []
-        if waiting and now < self.start_by:
-            return
-        if waiting and now < max(self.start_by, self._got_going) + START_WAIT_S and \
-                self.fleet.waiting_for(self.mem.fish.id, live_only=True):
-            return
         if waiting:
-            self.mem.log.warning("no plan from fish %s after %.0f s: planning without them",
-                             ", ".join(map(str, waiting)), now - self.start_by + START_WAIT_S)
+            return
         self.start_by, self._through = None, {}
         self.mem.replan.request("start", now=0.0, urgent_at=-math.inf)
 
