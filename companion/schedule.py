@@ -14,7 +14,9 @@ At a waypoint with a hold, the fish is on time anywhere in
 ``[arr_k, dep_k]``, and it is at the waypoint within `HOLD_RADIUS_CELLS` of it:
 the vehicle holds where it reached the waypoint's acceptance radius, a little
 short of it, not on the segment. The segment pointer only moves forward, so a route that
-comes back near itself does not make the fish look minutes early.
+comes back near itself does not make the fish look minutes early; it moves on to the
+nearest leg the fish may be on by now (`LOOKAHEAD_S`), so a fish seen seldom that
+turned back past its start unseen does not look later and later.
 
 >>> s = Schedule([((0.5, 0.5), 0.0, 0.0), ((0.5, 4.5), 4.0, 6.0), ((4.5, 4.5), 10.0, 10.0)])
 >>> s.lag((0.5, 2.5), now=2.5)   # halfway along the first leg at 2.5 s: half a second late
@@ -32,6 +34,10 @@ import math
 Point = tuple[float, float]
 
 HOLD_RADIUS_CELLS = 0.5  # a fish this close to a waypoint where it holds is holding there
+# The segment pointer may move on to a leg the fish leaves the start of this soon (s) or earlier: a fish
+# re-timed whenever it is half a second off is never seconds early, and a leg due later that comes back
+# near the fish is not where it is.
+LOOKAHEAD_S = 2.0
 
 
 class Schedule:
@@ -57,6 +63,7 @@ class Schedule:
                 or segment_distance(pos, stops[self.k + 1][0], stops[self.k + 2][0])
                 < segment_distance(pos, stops[self.k][0], stops[self.k + 1][0])):
             self.k += 1
+        self._catch_up(pos, now)
         (a, _, dep_a), (b, arr_b, dep_b) = stops[self.k], stops[self.k + 1]
         u = min(max(_fraction(pos, a, b), 0.0), 1.0)
         if u >= 1.0 or (dep_b > arr_b and math.dist(pos, b) <= HOLD_RADIUS_CELLS):
@@ -64,6 +71,24 @@ class Schedule:
         if u <= 0.0:
             return _outside(now, stops[self.k][1], dep_a)
         return now - (dep_a + u * (arr_b - dep_a))
+
+
+    def _catch_up(self, pos: Point, now: float) -> None:
+        """Move the pointer on to the nearest later segment the fish may be on by ``now`` (it leaves its
+        start by ``now`` + `LOOKAHEAD_S`), if that is nearer than the current one.
+
+        A fish seen seldom (a busy companion, positions read late) may have turned at a waypoint unseen,
+        onto a leg that runs back past the one the pointer is on; the next leg alone is then farther
+        than the current one, the pointer stays, and the fish looks later and later: re-timed by that,
+        its published plan leaves the cells where it really is to the others.
+        """
+        stops, d = self.stops, segment_distance(pos, self.stops[self.k][0], self.stops[self.k + 1][0])
+        for j in range(self.k + 1, len(stops) - 1):
+            if stops[j][2] > now + LOOKAHEAD_S:
+                break
+            dj = segment_distance(pos, stops[j][0], stops[j + 1][0])
+            if dj < d:
+                self.k, d = j, dj
 
 
 def _outside(now: float, lo: float, hi: float) -> float:

@@ -43,6 +43,26 @@ def test_the_segment_pointer_only_moves_forward():
     assert s.k == 2
 
 
+def test_a_fish_seen_only_after_it_turned_back_past_its_start_is_found_on_the_leg_it_is_on():
+    # 64-fish ring, fish 13: out to a waypoint, back round it and on past the start; the companion
+    # saw the fish at the start and next on the third leg, where the first leg is nearer than the
+    # second: the pointer stayed on the first, the fish looked 8.6 s late, and each re-time shifted
+    # its plan further, until another fish planned through where it really was
+    back = [((1.5, 4.5), 0.0, 0.0), ((2.5, 6.5), 2.236, 2.236), ((3.5, 5.5), 3.650, 3.650), ((3.5, 0.5), 8.650, 8.650)]
+    s = Schedule(back)
+    assert s.lag((1.5, 4.5), now=0.0) == 0.0
+    assert s.lag((3.5, 2.5), now=6.65) == pytest.approx(0.0)  # 3 cells down the third leg, on time
+    assert s.k == 2
+
+
+def test_the_pointer_does_not_move_on_to_a_leg_due_later_that_comes_back_near_the_fish():
+    # a U-turn: the leg back along row 1.5 starts 4 s from now; the fish on row 0.5 is on the way out
+    u_turn = [((0.5, 0.5), 0.0, 0.0), ((0.5, 4.5), 4.0, 4.0), ((1.5, 4.5), 5.0, 5.0), ((1.5, 0.5), 9.0, 9.0)]
+    s = Schedule(u_turn)
+    assert s.lag((1.0, 1.5), now=1.0) == pytest.approx(0.0)
+    assert s.k == 0
+
+
 def test_shifted_moves_every_time():
     s = Schedule(ROUTE)
     s.shifted(1.5)
