@@ -771,3 +771,21 @@ def test_after_the_upload_a_conflict_where_the_fish_stands_does_not_keep_it_from
                              (T0, T0 + 0.2, T0 + 1.45)))
     f.t = 0.4
     assert kinds(f.core.handle(f.outcome(upload))) == ["StartMission"]
+
+
+def test_a_tick_takes_the_latest_pose_and_plan_of_each_fish_and_every_report_in_order():
+    from companion.agent.executor import _latest
+
+    def plan(fish, seq):
+        return Plan("t", fish, seq, T0, "planned", (0, 0), (0, 1), ((0, 0), (0, 1)), (T0, T0 + 1.25))
+
+    def pose(fish, stamp):
+        return ({"fish": fish, "stamp": stamp}, 100.0 + stamp)
+
+    queued = [("pose", pose(1, 0.0)), ("plan", plan(1, 7)), ("obstacles", {"fish": 1, "cells": [[3, 3]]}),
+              ("pose", pose(2, 0.0)), ("pose", pose(1, 0.5)), ("plan", plan(1, 9)), ("plan", plan(2, 4)),
+              ("plan", plan(1, 8)), ("obstacles", {"fish": 2, "cells": [[5, 5]]})]
+    poses, plans, reports = _latest(queued)
+    assert poses == [pose(1, 0.5), pose(2, 0.0)]
+    assert [(p.fish, p.seq) for p in plans] == [(1, 9), (2, 4)]  # a late plan 8 does not replace 9
+    assert reports == [{"fish": 1, "cells": [[3, 3]]}, {"fish": 2, "cells": [[5, 5]]}]

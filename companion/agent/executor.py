@@ -127,14 +127,13 @@ class FishAgent:
         readings = _drain(self.link.obstacles, SONAR_BATCH)
         self.carry_out(core.handle(ev.SonarReadings(self.view(), tuple(readings))))
         self.carry_out(core.handle(ev.BusCheck(self.view(), self.heard.snapshot())))
-        for kind, payload in _drain(self.events):
-            if kind == "pose":
-                self.carry_out(core.handle(ev.PoseHeard(self.view(), *payload)))
-                continue
-            if kind == "plan":
-                self.carry_out(core.handle(ev.PlanHeard(self.view(), payload, fresh=True)))
-            else:
-                self.carry_out(core.handle(ev.ObstaclesHeard(self.view(), payload)))
+        poses, plans, reports = _latest(_drain(self.events))
+        for payload in poses:
+            self.carry_out(core.handle(ev.PoseHeard(self.view(), *payload)))
+        for payload in reports:
+            self.carry_out(core.handle(ev.ObstaclesHeard(self.view(), payload)))
+        for plan in plans:
+            self.carry_out(core.handle(ev.PlanHeard(self.view(), plan, fresh=True)))
         self.carry_out(core.handle(ev.ClockTick(self.view())))
         self.carry_out(core.handle(ev.PeriodicTick(self.view())))
 
@@ -225,6 +224,30 @@ class FishAgent:
             self.cfg.fleet, self.fish.id, t if t is not None else time.time(), a.state, a.detail, a.replans,
             a.sonar_rejected, a.sonar_skipped, self.link.stats() if self.link is not None else {}, a.clock,
             dict(self.bus.rejected)))
+
+
+def _latest(events: list) -> tuple[list, list, list]:
+    """What the dispatcher queued, as the fish takes it in one tick: the latest pose and plan of each
+    other fish, every obstacle report in order.
+
+    A tick that planned, uploaded and started a route took seconds on a busy companion, and 63 fish
+    had sent poses (2 a second each) and re-timed plans meanwhile: handled one by one, the backlog
+    kept the next tick from the fish's own checks for seconds more (a replan asked for at once was
+    taken 5 s later, in a 64-fish run). Only where each fish is now and its newest plan matter;
+    a report's cells are each news.
+    """
+    poses: dict[int, tuple] = {}
+    plans: dict[int, busmod.Plan] = {}
+    reports = []
+    for kind, payload in events:
+        if kind == "pose":
+            poses[payload[0]["fish"]] = payload
+        elif kind == "plan":
+            if payload.fish not in plans or payload.seq > plans[payload.fish].seq:
+                plans[payload.fish] = payload
+        else:
+            reports.append(payload)
+    return list(poses.values()), list(plans.values()), reports
 
 
 def _drain(q: queue.Queue, limit: int | None = None) -> list:
