@@ -31,7 +31,9 @@ The rules, each with the hazard it prevents:
 * **Commitment**: every fish plans round what every other fish, whatever its
   priority, will swim before it can change course (the ``react_s`` its plan
   publishes: its debounce, then a stop or a replan, upload and start, as long
-  as its own took last) and `COMMIT_CELLS` cells of travel after that: a fish
+  as its own took last), counted from when the new plan is out (its own
+  debounce, planning, upload and start, as long as they took last), and
+  `COMMIT_CELLS` cells of travel after that: a fish
   that replans for a rock must not route through the cell a lower-priority
   fish is crossing, nor one it enters before it hears the new plan and turns
   (`committed`, `commit_until`).

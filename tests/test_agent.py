@@ -459,6 +459,23 @@ def test_a_moving_fish_in_the_way_sooner_than_a_new_course_stops_this_one_first(
     assert f.core.mem.replan.due == pytest.approx(100.1) and f.core.mem.replan.urgent_at == -math.inf
 
 
+@pytest.mark.parametrize("took_s, cells", [(0.0, 5), (2.5, 7)])
+def test_a_replan_keeps_clear_of_what_lower_fish_swim_until_they_can_hear_of_it(tmp_path, took_s, cells):
+    f = Fish(tmp_path)
+    f.set_off()
+    f.core.mem.took.update(plan=took_s / 2, upload=took_s / 2, start=0.0)
+    # fish 2 (lower) swims down column 5 a cell every 1.25 s, and needs 2.5 s to react to a plan
+    below = Plan("t", 2, 7, T0, "planned", (0, 5), (9, 5), tuple((r, 5) for r in range(10)),
+                 tuple(T0 + 1.25 * r for r in range(10)), react_s=2.5)
+    f.fleet.update_plan(below)
+    f.core.mem.replan.request("test", f.view().mono_s, delay_s=0.0)
+    plan_route = next(a for a in f.core.handle(ev.ClockTick(f.view())) if isinstance(a, ev.PlanRoute))
+    (bound,) = [p for p in plan_route.respected if p.fish == 2]
+    # bound until 2 cells (2.5 s) and its 2.5 s past when this fish's new plan is out: the debounce
+    # (0.1 s) and as long as planning, upload and start took last
+    assert len(bound.cells) == cells and bound.until == pytest.approx(T0 + 1.25 * cells)
+
+
 def test_how_late_a_fish_hears_plans_is_part_of_its_reaction_time(tmp_path):
     f = Fish(tmp_path)
     f.set_off()
