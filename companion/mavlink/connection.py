@@ -17,6 +17,7 @@ from companion.mavlink.mission import Endpoints
 log = logging.getLogger(__name__)
 
 RECV_POLL_S = 0.05
+RECV_CHUNK = 4096  # bytes read at a time: about 100 messages, so that senders never wait long for the lock
 """Longest the reader waits for input before it runs its periodic tasks."""
 RECONNECT_BACKOFF_S = 0.5
 """Pause between reconnection attempts after a connection error."""
@@ -119,10 +120,26 @@ class Connection:
             conn.fd = fd
         return conn.fd, reconnected
 
-    def recv_msg(self):
-        """The next message received, or None when there is none."""
+    def recv_msgs(self) -> list:
+        """The messages that have arrived (none when nothing has), read in one chunk.
+
+        pymavlink's ``recv_msg`` reads a message at a time, the bytes its parser
+        needs next: two reads per message and a refused one (an exception)
+        when none is left. With 64 links, 30 messages a second each, that was a
+        fifth of a companion's interpreter. The same parser, version switch and
+        bookkeeping (``post_message``) as ``recv_msg``, on up to `RECV_CHUNK`
+        bytes at a time.
+        """
         with self._io_lock:
-            return self._conn.recv_msg()
+            conn = self._conn
+            conn.pre_message()
+            data = conn.recv(RECV_CHUNK)
+            if data and conn.first_byte:
+                conn.auto_mavlink_version(data)
+            msgs = conn.mav.parse_buffer(data) or []
+            for msg in msgs:
+                conn.post_message(msg)
+            return msgs
 
     # -- sending ------------------------------------------------------------
 

@@ -2,7 +2,7 @@
 
 The reader
 
-* receives every message (``select`` then ``recv_msg`` until empty), drops and
+* receives every message (``select`` then reads until empty), drops and
   counts garbage (pymavlink ``BAD_DATA``) and messages from other system ids
   (noting the ids of the autopilots among them: a vehicle whose system id was
   never set to the fish's), and hands the rest to their handlers (telemetry, COMMAND_ACKs, the mission
@@ -164,11 +164,14 @@ class Reader:
         """Wait for input, then handle what has arrived."""
         if self._conn.wait_for_input():
             self._on_reconnect()
-        for _ in range(MAX_DRAIN):
-            msg = self._conn.recv_msg()
-            if msg is None:
+        handled = 0
+        while handled < MAX_DRAIN:
+            msgs = self._conn.recv_msgs()
+            if not msgs:
                 return
-            self._dispatch(msg, time.monotonic())
+            for msg in msgs:
+                self._dispatch(msg, time.monotonic())
+            handled += len(msgs)
 
     def _on_reconnect(self) -> None:
         """A new TCP connection: the server may treat it as a new client, so ask for rates and home again."""
