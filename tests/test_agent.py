@@ -764,10 +764,11 @@ def test_a_holding_fish_whose_goal_was_another_fishs_echo_replans_when_that_fish
     # its echo was taken for a rock; the pose of a fish in that cell proves it is water
     f = Fish(tmp_path)
     f.set_off()
-    f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[0, 9]], "cleared": []}))
-    assert f.core.world.blocked[0, 9]
-    f.t = 1.0
-    done = f.run(f.handle(ev.ClockTick))
+    for t in (0.5, 1.0):  # the first time the fish plans to it once all the same (`Hazards.doubt_goal`)
+        f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[0, 9]], "cleared": []}))
+        assert f.core.world.blocked[0, 9]
+        f.t = t
+        done = f.run(f.handle(ev.ClockTick))
     assert f.core.state == FishState.HOLDING, kinds(done)  # the goal is a blocked cell: no path
     f.t = 5.0
     assert f.handle(ev.PoseHeard, {"fish": 2, "row": 0, "col": 9, "stamp": T0 + 5.0}, 105.0) == []
@@ -806,3 +807,19 @@ def test_a_tick_takes_the_latest_pose_and_plan_of_each_fish_and_every_report_in_
     assert poses == [pose(1, 0.5), pose(2, 0.0)]
     assert [(p.fish, p.seq) for p in plans] == [(1, 9), (2, 4)]  # a late plan 8 does not replace 9
     assert reports == [{"fish": 1, "cells": [[3, 3]]}, {"fish": 2, "cells": [[5, 5]]}]
+
+
+def test_a_goal_blocked_by_echoes_only_is_planned_to_once_and_held_off_when_they_come_back(tmp_path):
+    f = Fish(tmp_path)
+    f.set_off()
+    report = {"fish": 2, "cells": [[0, 9]], "cleared": []}  # another fish's sonar: an "obstacle" on fish 1's goal
+    f.run(f.handle(ev.ObstaclesHeard, report))
+    assert f.core.world.blocked[0, 9]
+    f.t = 0.5
+    done = f.run(f.handle(ev.ClockTick))
+    assert not f.core.world.blocked[0, 9] and f.core.mem.state == FishState.RUNNING
+    assert kinds(done)[:1] == ["PlanRoute"] and f.core.plan.cells[-1] == (0, 9)
+    f.run(f.handle(ev.ObstaclesHeard, report))  # found again: a rock really there
+    f.t = 1.0
+    f.run(f.handle(ev.ClockTick))
+    assert f.core.world.blocked[0, 9] and f.core.mem.state == FishState.HOLDING and f.core.plan.status == "no_path"

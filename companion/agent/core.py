@@ -234,6 +234,7 @@ class FishCore:
         due = self.mem.replan.take(view.mono_s, view.fleet_s) if (
             view.fleet_s >= self.mem.observe_until and self.mem.state != FishState.BUS_LOST) else None
         if due is not None:
+            self.hazards.doubt_goal(view)
             actions += self.voyage.start_replan(view, *due)
         return actions
 

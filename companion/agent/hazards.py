@@ -52,6 +52,7 @@ class Hazards:
         self.cfg, self.mem, self.world, self.fleet = cfg, mem, world, fleet
         # (own plan's seq, {(id, slack): (another fish's plan, whether the two keep clear)}) (`_keeps_clear`)
         self._clear_of: tuple[int | None, dict] = (None, {})
+        self.goal_doubted = False  # `doubt_goal`
 
     def on_sonar(self, e: ev.SonarReadings) -> list:
         # the other fish's echoes are fish, not obstacles: round where they are, or where they have
@@ -175,6 +176,18 @@ class Hazards:
         if crossing is not None:
             self.mem.replan.request(f"moving obstacle across the path at {list(crossing)}", view.mono_s,
                                 urgent_at=-math.inf, delay_s=0.0)
+
+    def doubt_goal(self, view: ev.VehicleView) -> None:
+        """Before a replan: a goal the chart leaves free but echoes blocked (another fish's report, a
+        ping of a fish that has left) is taken for water once, so the fish does not hold for good two
+        cells from its goal: swimming up to it, its own sonar finds a rock really there again, and the
+        fish stops (`STOP_DISTANCE_CELLS`) and holds."""
+        goal = self.mem.goal
+        if self.goal_doubted or not self.world.blocked[goal] or self.world.chart[goal]:
+            return
+        self.goal_doubted = True
+        self.mem.log.warning("goal %s is blocked by echoes only, not on the chart: planning to it, once", list(goal))
+        self.world.water_at(goal, now=view.fleet_s)
 
     def on_plan_heard(self, e: ev.PlanHeard) -> list:
         other = e.plan

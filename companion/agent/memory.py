@@ -181,3 +181,8 @@ class FishMemory:
 
     def commit_until(self, fleet_s: float) -> float:
         return commit_until(fleet_s, self.sec_per_cell)
+
+    def replan_commit_until(self, view: ev.VehicleView) -> float:
+        """`commit_until` for a replan: the others hear of the new plan only once it is made, uploaded and
+        started (as long as this fish's last took); what they swim until they can react counts from then."""
+        return self.commit_until(view.fleet_s + self.course_change_s(view.clock_rate))

@@ -59,10 +59,7 @@ class Voyage:
             self.mem.log.error("fish is off the grid at %s: cannot plan", list(start))
             return self._hold(view, start, "cannot plan")
         actions = self._stop_if_slow(view)
-        # the others hear of the new plan only once it is made, uploaded and started: what they swim
-        # until they can react counts from then
-        published = view.fleet_s + self.mem.course_change_s(view.clock_rate)
-        respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.commit_until(published))
+        respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.replan_commit_until(view))
         self.mem.planned_round = {str(p.fish): p.seq for p in respected}
         return actions + [ev.PlanRoute(start, self.mem.goal, view.fleet_s, tuple(respected))]
 
