@@ -72,7 +72,6 @@ class Schedule:
             return _outside(now, stops[self.k][1], dep_a)
         return now - (dep_a + u * (arr_b - dep_a))
 
-
     def _catch_up(self, pos: Point, now: float) -> None:
         """Move the pointer on to the nearest later segment the fish may be on by ``now`` (it leaves its
         start by ``now`` + `LOOKAHEAD_S`), if that is nearer than the current one.

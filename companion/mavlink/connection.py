@@ -17,8 +17,9 @@ from companion.mavlink.mission import Endpoints
 log = logging.getLogger(__name__)
 
 RECV_POLL_S = 0.05
-RECV_CHUNK = 4096  # bytes read at a time: about 100 messages, so that senders never wait long for the lock
 """Longest the reader waits for input before it runs its periodic tasks."""
+RECV_CHUNK = 4096
+"""Bytes read at a time: about 100 messages, so that senders never wait long for the link's lock."""
 RECONNECT_BACKOFF_S = 0.5
 """Pause between reconnection attempts after a connection error."""
 
