@@ -192,19 +192,23 @@ class FishCore:
         machine. (Not at once for a conflict further off: setting off in order spreads the fleet out.)"""
         if view.fleet_s is None or view.state.position is None:
             return None
-        here = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
-        still = bus.still_plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, "holding", self.mem.cell(view),
-                               here, self.mem.goal, self.mem.spec, 0)
-        margin, found = check_margin(self.mem.margin_s), []
+        still, found = None, []
         for other in self.fleet.latest_plans(exclude=self.mem.fish.id):
             if not other.moving:
                 continue
             known = self._through.get(id(other))
             if known is None or known[0] is not other:  # the fish does not move: one check per plan
-                known = self._through[id(other)] = (other, first_conflict(still, other, margin))
+                still = still or self._waiting_plan(view)
+                known = self._through[id(other)] = (other, first_conflict(still, other, check_margin(self.mem.margin_s)))
             if known[1] is not None and known[1].t - view.fleet_s <= JUMP_QUEUE_S:
                 found.append(known[1])
         return min(found, key=lambda c: c.t, default=None)
+
+    def _waiting_plan(self, view: ev.VehicleView) -> bus.Plan:
+        """Where this fish waits, as a still plan: the cells round it, from now on, for good."""
+        here = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
+        return bus.still_plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, "holding", self.mem.cell(view),
+                              here, self.mem.goal, self.mem.spec, 0)
 
     def _on_link_check(self, e: ev.LinkCheck) -> list:
         """Lost -> back and back; a fish that was moving replans when it is back."""
