@@ -357,3 +357,25 @@ def test_reservations_on_another_time_change_nothing():
     r = plan_path(CORRIDOR, (0, 0), (0, 6), reservations=res, seed=0, **FAST)
     assert r.cells == [(0, c) for c in range(7)]
     assert r.times == [float(c) for c in range(7)]
+
+
+def u_bend(depth: int) -> np.ndarray:
+    """Start (0, 0) and goal (0, 2) either side of (0, 1); the way round goes down to row ``depth`` and back up."""
+    grid = np.ones((depth + 1, 3), bool)
+    grid[:, 0] = grid[:, 2] = grid[depth, :] = grid[0, 1] = False
+    return grid
+
+
+def test_a_space_time_walk_is_dropped_past_its_cap_of_steps():
+    from companion.planner.aco import WALK_CAP_FACTOR, WALK_CAP_SLACK
+
+    held = Reservations.of((((0, 1), 0.0, math.inf),), t0=0.0, max_waits=0)  # the short way is held for good
+    cap = WALK_CAP_FACTOR * 2 + WALK_CAP_SLACK  # 24 steps: the shortest distance is 2
+    short = plan_path(u_bend(8), (0, 0), (0, 2), reservations=held, seed=0, **FAST)
+    assert short.status == "ok" and len(short.cells) - 1 <= cap and (8, 1) in short.cells
+    long = u_bend(16)
+    assert plan_path(long, (0, 0), (0, 2), seed=0, **FAST).cells == [(0, 0), (0, 1), (0, 2)]
+    assert plan_path(long, (0, 0), (0, 2), reservations=held, seed=0, **FAST).status == "no_path"
+    walled = long.copy()
+    walled[0, 1] = True
+    assert len(astar(walled, (0, 0), (0, 2))[0]) - 1 > cap  # the way round takes more steps than the cap

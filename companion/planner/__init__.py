@@ -258,9 +258,19 @@ def _run_colony(blocked, start, goal, move_arr, ants, iterations, alpha, beta, r
         eta_b, ants, iterations, float(alpha), float(rho), float(rho_min),
         float(q), stall, adaptive, float(tau0), seed, ptr, lo, hi,
         float(res.t0), float(res.sec_per_cell), float(res.wait_s), 0 if reservations is None else res.max_waits,
+        _walk_cap(dist, start, reservations),
     )
     cells = [divmod(int(v), cols) for v in path]
     return cells, [] if reservations is None else [float(t) for t in times], history.tolist(), int(best_it), float(rho_final)
+
+
+def _walk_cap(dist, start, reservations) -> int:
+    """The most steps an ant may take (moves, backtracks and waits), `aco.WALK_CAP_FACTOR` x the
+    shortest distance past the waits it may make; without reservations, or with no distance
+    field, the dead-end rule alone bounds the walk."""
+    if reservations is None or dist is None:
+        return aco.NO_WALK_CAP
+    return int(aco.WALK_CAP_FACTOR * dist[start]) + reservations.max_waits + aco.WALK_CAP_SLACK
 
 
 def _turn_points(cells: list[Cell]) -> list[Cell]:

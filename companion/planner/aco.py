@@ -37,6 +37,15 @@ corner, and the fleet publishes those cells as swept (`companion.track`). When
 no step is allowed and a neighbour is held only by a reservation, the ant waits ``wait_s`` in its cell (if the cell stays
 free), so a fish can let another pass. A wait costs its time in L_k.
 
+Wandering ants (space-time mode): the dead-end rule lets an ant shut in by
+reservations visit every cell it can reach before it is back at the start,
+thousands of steps on 64 x 64, where a walk to the goal takes a hundred. On a
+ring of 64 crossing fish most of the planning time went on those ants, and the
+time per route grew with the fleet. So an ant is dropped once its steps
+(moves, backtracks and waits) pass `WALK_CAP_FACTOR` times the obstacle-aware
+shortest distance from the start, plus the waits it may make: a walk that long
+is no contender for the best, and it deposited next to nothing (Q / L_k).
+
 Giving up: until an ant reaches the goal nothing is deposited and evaporation
 scales every trail alike, so each cycle is the same random draw as the first;
 after `GIVE_UP_CYCLES` of them without one the colony stops with no path. Where
@@ -53,6 +62,9 @@ import numpy as np
 from numba import njit
 
 GIVE_UP_CYCLES = 10  # cycles in a row, from the first, without an ant at the goal (see the module docstring)
+WALK_CAP_FACTOR = 4  # space-time mode: an ant is dropped after this many times the shortest distance in steps,
+WALK_CAP_SLACK = 16  # plus the waits it may make and these (see the module docstring)
+NO_WALK_CAP = 1 << 62
 
 from companion.planner.astar import step_ok
 
@@ -99,9 +111,10 @@ def _corners_free(res_ptr, res_lo, res_hi, cur, nxt, cols, t_a, t_b):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _ant_walk(
     nbr, cols, move_len, start, goal, eta_b, tau, alpha,
-    visited, stamp, path, times, weights, res_ptr, res_lo, res_hi, t0, spc, wait_s, max_waits,
+    visited, stamp, path, times, weights, res_ptr, res_lo, res_hi, t0, spc, wait_s, max_waits, max_steps,
 ):
-    """One ant from start to goal. Fills ``path``/``times``; returns (n_cells, L_k) or (0, inf).
+    """One ant from start to goal. Fills ``path``/``times``; returns (n_cells, L_k), or (0, inf)
+    when it is back at the start or has taken ``max_steps`` steps without reaching the goal.
 
     ``nbr[i, k]`` is the cell reached from i by move k, or -1 where the step is illegal.
     """
@@ -113,7 +126,11 @@ def _ant_walk(
     n = 1
     waits = 0
     cost = 0.0
+    steps = 0
     while path[n - 1] != goal:
+        steps += 1
+        if steps > max_steps:
+            return 0, np.inf
         cur = path[n - 1]
         t = times[n - 1]
         total = 0.0
@@ -214,7 +231,7 @@ def _deposit(tau, path, n, amount, cols, move_lookup):
 def colony(
     blocked, move_arr, start, goal, eta_b, ants, iterations, alpha,
     rho0, rho_min, q, stall, adaptive, tau0, seed,
-    res_ptr, res_lo, res_hi, t0, spc, wait_s, max_waits,
+    res_ptr, res_lo, res_hi, t0, spc, wait_s, max_waits, max_steps,
 ):
     """Run the colony for ``iterations`` cycles, or `GIVE_UP_CYCLES` when no ant reaches the goal in them.
 
@@ -255,7 +272,7 @@ def colony(
             lens[a], costs[a] = _ant_walk(
                 nbr, cols, move_len, start, goal, eta_b, tau, alpha,
                 visited, stamp, paths[a], times[a], weights, res_ptr, res_lo, res_hi, t0, spc, wait_s,
-                max_waits,
+                max_waits, max_steps,
             )
             if lens[a] > 0 and costs[a] < best_cost - 1e-9:
                 best_cost = costs[a]
