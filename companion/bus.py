@@ -377,6 +377,10 @@ class Bus:
         self._tokens: dict[int, object] = {}
         self._queryables: dict[tuple[int, str], object] = {}
         self._publishers: dict[tuple[int, str], object] = {}
+        # The fish this bus announced. A session hears its own publications, and with 64 fish in one
+        # process, parsing them (and rebuilding every compact plan's track) back was two fifths of the
+        # interpreter's time, while the fish's own ticks waited for the lock, up to seconds each.
+        self._own: set[int] = set()
         base = f"shoal/{fleet}/fish"
         self._subs = [
             session.declare_subscriber(f"{base}/*/*", self._on_sample),
@@ -386,7 +390,10 @@ class Bus:
     # ---- outgoing ----------------------------------------------------------
 
     def announce(self, fish: int) -> None:
-        """Declare fish's liveliness token and its plan queryable."""
+        """Declare fish's liveliness token and its plan queryable. From now on the bus does not read
+        fish's samples: the companion serving it hands what it publishes to its siblings itself
+        (`companion.daemon.Companion.tell_siblings`)."""
+        self._own.add(fish)
         self._tokens[fish] = self.session.liveliness().declare_token(key(self.fleet, fish, "alive"))
         for topic in self.served:
             k = key(self.fleet, fish, topic)
@@ -394,6 +401,7 @@ class Bus:
                 k, lambda q, k=k, f=fish, t=topic: self._on_query(q, k, (f, t)))
 
     def withdraw(self, fish: int) -> None:
+        self._own.discard(fish)
         for obj in [self._tokens.pop(fish, None)] + [self._queryables.pop(k) for k in list(self._queryables)
                                                       if k[0] == fish]:
             if obj is not None:
@@ -449,9 +457,12 @@ class Bus:
             self._on_sample(reply.ok)
 
     def _on_sample(self, sample) -> None:
+        k = str(sample.key_expr)
+        parsed = parse_key(k)
+        if parsed is not None and parsed[1] in self._own:
+            return  # one of this companion's fish (`announce`)
         with self.pacer.reading():  # gives way to planning (`companion.pacing`)
-            msg = None if sample.kind != zenoh.SampleKind.PUT else self._parse(str(sample.key_expr),
-                                                                               sample.payload.to_bytes())
+            msg = None if sample.kind != zenoh.SampleKind.PUT else self._parse(k, sample.payload.to_bytes())
             if msg is not None:
                 self.inbox.put(msg)
 

@@ -7,7 +7,9 @@ Data flow, per fish (one thread each, `companion.agent`)::
         --PublishPlan--> Bus (Zenoh out) --> other fish's FleetState
 
 A dispatcher thread drains the bus inbox into the shared `FleetState` and
-hands other fish's obstacle reports and plans to the agents.
+hands other fish's obstacle reports and plans to the agents. What a fish of this
+process publishes, it hands to its siblings itself (`Companion.tell_siblings`):
+the bus does not read it back.
 """
 
 from __future__ import annotations
@@ -62,10 +64,9 @@ class Companion:
         # the bus reader gives way to the fish's planning through it (`companion.pacing`)
         self.pacer = self.bus.pacer if self.bus is not None else Pacer()
         self.heard = Heard()  # the fish of other processes, by their samples (`companion.busloss`)
-        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard, self.pacer)
-                       for f in cfg.fish]
+        self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard, self.pacer,
+                                 siblings=self.tell_siblings) for f in cfg.fish]
         self.local_ids = {f.id for f in cfg.fish}
-        self._forwarded: dict[int, int] = {}  # local fish -> the seq of its plan last handed to its siblings
         self.stop = threading.Event()
 
     def run(self) -> None:
@@ -122,31 +123,24 @@ class Companion:
                     # its latest plan, which nothing repeats: it joined, or its link (or ours) came back
                     self.bus.ask_plan(msg.fish)
             return
+        # another process's fish: the bus does not read this one's own (`Bus.announce`)
         now = time.monotonic()
-        if msg.fish not in self.local_ids:
-            self.heard.note(msg.fish, now)
-        others = [a for a in self.agents if a.fish.id != msg.fish]
+        self.heard.note(msg.fish, now)
         if msg.topic == "pose":
-            for a in others:  # a sample of its clock for every other fish here (`companion.clocks`)
-                a.events.put(("pose", (msg.data, now)))
-            if msg.fish not in self.local_ids:
-                self.fleet_state.update_pose(msg.data)
+            self.fleet_state.update_pose(msg.data)
+            self.tell_siblings(msg.fish, "pose", (msg.data, now))  # a sample of its clock (`companion.clocks`)
         elif msg.topic == "plan":
             plan = busmod.Plan.from_payload(msg.data)
-            # a local fish's plan is already in the fleet state; its siblings still need to hear of it,
-            # once (it comes back in both forms where the compact one is written)
-            if self.fleet_state.update_plan(plan) or self._new_local(plan):
-                for a in others:
-                    a.events.put(("plan", plan))
+            if self.fleet_state.update_plan(plan):  # once: it comes in both forms where the compact one is written
+                self.tell_siblings(msg.fish, "plan", plan)
         elif msg.topic == "obstacles" and (msg.data.get("cells") or msg.data.get("cleared")):
-            for a in others:
-                a.events.put(("obstacles", msg.data))
+            self.tell_siblings(msg.fish, "obstacles", msg.data)
 
-    def _new_local(self, plan: busmod.Plan) -> bool:
-        if plan.fish not in self.local_ids or plan.seq <= self._forwarded.get(plan.fish, -1):
-            return False
-        self._forwarded[plan.fish] = plan.seq
-        return True
+    def tell_siblings(self, fish: int, kind: str, payload) -> None:
+        """Hand a fish's pose, plan or obstacle report to every fish of this process but itself."""
+        for a in self.agents:
+            if a.fish.id != fish:
+                a.events.put((kind, payload))
 
     def close(self) -> None:
         if self.bus is not None:

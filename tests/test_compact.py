@@ -370,3 +370,34 @@ def test_a_plan_repeats_compact_once_and_as_json_every_time(two_sessions):
     raw.undeclare()
     writer.close()
     reader.close()
+
+
+def test_a_bus_does_not_read_back_the_fish_it_announced_and_reads_the_others(two_sessions):
+    # its companion hands what its own fish publish to their siblings itself
+    sa, sb = two_sessions
+    writer, reader = compact.ThinBus(sa, "demo", SPEC, write=True), compact.ThinBus(sb, "demo", SPEC)
+    other = bus.Bus(sa, "demo")  # another fish's publisher on the same session
+    writer.announce(3)
+    wait_for_route(sa, sb)
+    plan = moving_plan([(0, 0), (0, 4), (4, 4)], T0)
+    writer.publish_plan(plan)
+    for _ in range(2):  # both forms reach the other session
+        assert_same(bus.Plan.from_payload(next_message(reader, "plan").data), plan)
+    pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 4, "stamp": T0, "lat": 33.8, "lon": -118.39,
+            "depth": 2.0, "heading": 90.0, "row": 1, "col": 2, "state": "running", "link": "ok", "armed": True,
+            "mode": 3}
+    other.publish("pose", pose)  # after the plan: the writer would have read that first
+    seen: list[bus.Message] = []
+
+    def heard_pose() -> bool:
+        while not writer.inbox.empty():
+            seen.append(writer.inbox.get())
+        return any(m.topic == "pose" for m in seen)
+
+    wait_until(heard_pose)
+    assert [(m.topic, m.fish) for m in seen if m.topic != "alive"] == [("pose", 4)]  # nothing of fish 3
+    writer.withdraw(3)
+    writer.publish_plan(dataclasses.replace(plan, seq=plan.seq + 1))
+    assert next_message(writer, "plan").data["seq"] == plan.seq + 1  # withdrawn: heard like any other
+    for b in (writer, reader, other):
+        b.close()

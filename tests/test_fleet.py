@@ -181,6 +181,24 @@ def test_a_companion_serving_some_fish_ranks_the_others_by_the_fleet_config(tmp_
     assert alone.fleet_state.priority(2) == 2  # unknown fish: priority = id
 
 
+def test_what_a_fish_publishes_reaches_its_siblings_in_the_process_and_not_itself(tmp_path):
+    from companion.agent import events as ev
+    from companion.config import load_fleet
+    from companion.daemon import Companion
+
+    (tmp_path / "fleet.toml").write_text(
+        '[grid]\nrows = 3\ncols = 3\ncell_m = 1.0\norigin = [33.8, -118.4]\ndepth_m = 2.0\n' + "".join(
+            f'[[fish]]\nid = {i}\nconnection = "tcp:127.0.0.1:{i}"\ngoal = [2, 2]\n' for i in (1, 2, 3)))
+    comp = Companion(load_fleet(tmp_path / "fleet.toml"), use_bus=False)
+    one, two, three = comp.agents
+    p = plan(1, [(0, 0), (0, 1)], [100.0, 101.25])
+    one.carry_out([ev.PublishPlan(p)])
+    one.carry_out([ev.PublishPlan(p, repeat=1)])  # a repeat is nobody's news
+    assert comp.fleet_state.latest_plan(1) is p
+    assert [two.events.get_nowait(), three.events.get_nowait()] == [("plan", p)] * 2
+    assert one.events.empty() and two.events.empty() and three.events.empty()
+
+
 def test_bench_fleet_explains_a_collision_with_the_plans_followed():
     from companion.bench.fleet import computed, explain_collisions
 

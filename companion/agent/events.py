@@ -255,7 +255,7 @@ class DownloadFence:
 
 @dataclass(frozen=True)
 class PublishPlan:
-    """Publish a plan: into the local fleet state (unless a repeat) and onto the bus."""
+    """Publish a plan: into the local fleet state and to the fish's siblings (unless a repeat), and onto the bus."""
 
     plan: Plan
     repeat: int = 0  # 0: a new plan; n: its n-th repeat

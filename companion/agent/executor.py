@@ -13,6 +13,7 @@ import logging
 import queue
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -40,10 +41,14 @@ class FishAgent:
     """Everything the companion does for one fish: the link, and its core's decisions carried out."""
 
     def __init__(self, cfg: FleetConfig, fish: FishConfig, chart: np.ndarray | None,
-                 fleet: FleetState, bus: busmod.Bus | None, heard: Heard | None = None, pacer: Pacer | None = None):
+                 fleet: FleetState, bus: busmod.Bus | None, heard: Heard | None = None, pacer: Pacer | None = None,
+                 siblings: Callable[[int, str, object], None] | None = None):
         """``heard``: when the fish of other processes were last heard (the daemon's dispatcher notes them);
-        ``pacer``: what the bus reader gives way to planning through (`companion.pacing`)."""
+        ``pacer``: what the bus reader gives way to planning through (`companion.pacing`); ``siblings``:
+        hands what this fish publishes (its id, the event kind, the payload) to the other fish of this
+        process, which do not read it back from the bus."""
         self.cfg, self.fish, self.fleet, self.bus = cfg, fish, fleet, bus
+        self.siblings = siblings if siblings is not None else (lambda fish, kind, payload: None)
         self.pacer = pacer if pacer is not None else Pacer()
         self.heard = heard if heard is not None else Heard()
         self.log = FishLog(log, {"fish": fish.id})
@@ -202,19 +207,25 @@ class FishAgent:
     def _publish_plan(self, a: ev.PublishPlan) -> None:
         if not a.repeat:
             self.fleet.update_plan(a.plan)
+            self.siblings(self.fish.id, "plan", a.plan)
         if self.bus is not None:
             self.bus.publish_plan(a.plan, a.repeat)
 
     def _publish_pose(self, a: ev.PublishPose) -> None:
-        """Every tick into the local fleet state (siblings filter our echoes), ~2 Hz onto the bus."""
+        """Every tick into the local fleet state (siblings filter our echoes), ~2 Hz to the siblings
+        (a sample of this fish's clock each, `companion.clocks`) and onto the bus."""
         self.fleet.update_pose(a.pose)
-        if self.bus is not None and a.to_bus:
-            self.bus.publish("pose", a.pose)
+        if a.to_bus:
+            self.siblings(self.fish.id, "pose", (a.pose, time.monotonic()))
+            if self.bus is not None:
+                self.bus.publish("pose", a.pose)
 
     def _publish_obstacles(self, a: ev.PublishObstacles) -> None:
+        payload = busmod.obstacles_payload(self.cfg.fleet, self.fish.id, self.link.fleet_time(), a.blocked, a.cleared)
+        if payload["cells"] or payload["cleared"]:
+            self.siblings(self.fish.id, "obstacles", payload)
         if self.bus is not None:
-            self.bus.publish("obstacles", busmod.obstacles_payload(
-                self.cfg.fleet, self.fish.id, self.link.fleet_time(), a.blocked, a.cleared))
+            self.bus.publish("obstacles", payload)
 
     def _publish_status(self, a: ev.PublishStatus) -> None:
         if self.bus is None:
