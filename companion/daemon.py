@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import logging.handlers
 import queue
 import signal
 import sys
@@ -34,6 +35,7 @@ from companion.pacing import Pacer
 from companion.planner import plan_path
 
 log = logging.getLogger("shoal.companion")
+_RECORDS: queue.SimpleQueue = queue.SimpleQueue()  # log records on their way to stdout (`_log_through_a_queue`)
 
 
 class Companion:
@@ -140,7 +142,7 @@ class Companion:
         """Hand a fish's pose, plan or obstacle report to every fish of this process but itself."""
         for a in self.agents:
             if a.fish.id != fish:
-                a.events.put((kind, payload))
+                a.events.append((kind, payload))
 
     def close(self) -> None:
         if self.bus is not None:
@@ -155,8 +157,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fish", type=int, nargs="+", metavar="ID", help="serve only these fish")
     ap.add_argument("-v", "--verbose", action="store_true", help="MAVLink-level detail")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(message)s", stream=sys.stdout)
+    writer = _log_through_a_queue(logging.DEBUG if args.verbose else logging.INFO)
+    try:
+        return _serve(args)
+    finally:
+        writer.stop()  # writes what is still queued
+
+
+def _log_through_a_queue(level: int) -> logging.handlers.QueueListener:
+    """Log to stdout from one writer thread: the fish's threads only queue their records. With 64
+    fish logging to one stream, a dozen threads at a time waited for the handler's lock while its
+    holder wrote, or waited for the interpreter in the middle of writing."""
+    out = logging.StreamHandler(sys.stdout)
+    out.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    queued = logging.handlers.QueueHandler(_RECORDS)
+    queued.setFormatter(logging.Formatter("%(message)s"))  # the writer's formatter adds the rest
+    logging.basicConfig(level=level, handlers=[queued])
+    writer = logging.handlers.QueueListener(_RECORDS, out)
+    writer.start()
+    return writer
+
+
+def _serve(args) -> int:
     if not args.verbose:
         logging.getLogger("companion.mavlink").setLevel(logging.WARNING)
     import zenoh

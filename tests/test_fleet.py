@@ -195,8 +195,7 @@ def test_what_a_fish_publishes_reaches_its_siblings_in_the_process_and_not_itsel
     one.carry_out([ev.PublishPlan(p)])
     one.carry_out([ev.PublishPlan(p, repeat=1)])  # a repeat is nobody's news
     assert comp.fleet_state.latest_plan(1) is p
-    assert [two.events.get_nowait(), three.events.get_nowait()] == [("plan", p)] * 2
-    assert one.events.empty() and two.events.empty() and three.events.empty()
+    assert list(one.events) == [] and list(two.events) == list(three.events) == [("plan", p)]
 
 
 def test_bench_fleet_explains_a_collision_with_the_plans_followed():

@@ -9,6 +9,7 @@ the mission start happen in one go, as the core decided them.
 
 from __future__ import annotations
 
+import collections
 import logging
 import queue
 import threading
@@ -54,7 +55,9 @@ class FishAgent:
         self.log = FishLog(log, {"fish": fish.id})
         self.core = FishCore(cfg, fish, chart, fleet, seq=int(time.time() * 1000))
         self.link: VehicleLink | None = None
-        self.events: queue.Queue = queue.Queue()  # (kind, payload) from the dispatcher
+        # (kind, payload) from the dispatcher and the siblings: a deque, as 63 fish append to it, each
+        # new pose twice a second, and a queue's lock at every put kept dozens of threads waiting
+        self.events: collections.deque = collections.deque()
         self._do = {
             ev.Stop: self._stop, ev.PlanRoute: self._plan, ev.Upload: self._upload,
             ev.StartMission: self._start_mission, ev.DownloadMission: self._download,
@@ -132,7 +135,7 @@ class FishAgent:
         readings = _drain(self.link.obstacles, SONAR_BATCH)
         self.carry_out(core.handle(ev.SonarReadings(self.view(), tuple(readings))))
         self.carry_out(core.handle(ev.BusCheck(self.view(), self.heard.snapshot())))
-        poses, plans, reports = _latest(_drain(self.events))
+        poses, plans, reports = _latest(_take_all(self.events))
         for payload in poses:
             self.carry_out(core.handle(ev.PoseHeard(self.view(), *payload)))
         for payload in reports:
@@ -259,6 +262,14 @@ def _latest(events: list) -> tuple[list, list, list]:
         else:
             reports.append(payload)
     return list(poses.values()), list(plans.values()), reports
+
+
+def _take_all(events: collections.deque) -> list:
+    """Everything appended so far (this fish's thread is the only one that takes)."""
+    out = []
+    while events:
+        out.append(events.popleft())
+    return out
 
 
 def _drain(q: queue.Queue, limit: int | None = None) -> list:
