@@ -150,39 +150,73 @@ def reservations_for(plans: Iterable[Plan], t0: float, sec_per_cell: float, marg
 
 def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
     """The earliest conflict between two timed plans, or None."""
-    if set(mine.cells).isdisjoint(other.cells):
+    at_a, at_b = cell_index(mine), cell_index(other)
+    common = at_a.keys() & at_b.keys()
+    if not common:
         return None  # a vertex conflict and a swap both need a cell in common; most pairs have none
+    # only the entries in cells in common: two crossing tracks share a few of their hundreds of cells,
+    # and every fish checks its plan against each plan it hears and every other one every 2 s
+    ia, jb = (np.array(sorted(k for c in common for k in at[c]), np.int64) for at in (at_a, at_b))
+    ka, kb = track_keys(mine), track_keys(other)
     a, b = occupancy(mine, 0.0), occupancy(other, margin_s)
     # every pair of intervals, one of each plan, in the same cell and overlapping in time
-    both = ((_keys(a.cells)[:, None] == _keys(b.cells)[None, :])
-            & (a.lo[:, None] <= b.hi[None, :]) & (b.lo[None, :] <= a.hi[:, None]))
+    both = ((ka[ia, None] == kb[None, jb]) & (a.lo[ia, None] <= b.hi[None, jb]) & (b.lo[None, jb] <= a.hi[ia, None]))
     found: list[Conflict] = []
     if both.any():
         i, j = np.nonzero(both)
+        i, j = ia[i], jb[j]
         t = np.maximum(a.lo[i], b.lo[j])
         k = int(np.argmin(t))  # the earliest; of equals, the first cell along this fish's plan
         found.append(Conflict("vertex", (int(a.cells[i[k], 0]), int(a.cells[i[k], 1])), float(t[k]), other.fish))
-    found.extend(_swaps(mine, other))
+    found.extend(_swaps(mine, other, ia, jb))
     return min(found, key=lambda c: c.t) if found else None
 
 
-def _keys(cells: np.ndarray) -> np.ndarray:
-    """One integer per (row, col), equal for equal cells (rows and columns within +-2**31)."""
-    return cells[:, 0] * (1 << 32) + cells[:, 1]
+def cell_index(plan: Plan) -> dict[Cell, list[int]]:
+    """Where in the plan each of its cells is; kept on the plan, as its `track_arrays`."""
+    at = plan.__dict__.get("_cell_index")
+    if at is None:
+        at = {}
+        for k, c in enumerate(plan.cells):
+            at.setdefault(c, []).append(k)
+        object.__setattr__(plan, "_cell_index", at)
+    return at
 
 
-def _swaps(a: Plan, b: Plan) -> list[Conflict]:
-    """The earliest of a's steps c1 -> c2 while b steps c2 -> c1 over an overlapping interval."""
+def track_keys(plan: Plan) -> np.ndarray:
+    """One integer per cell of the plan, equal for equal cells (rows and columns within +-2**31); kept on
+    the plan, as its `track_arrays`."""
+    keys = plan.__dict__.get("_track_keys")
+    if keys is None:
+        cells = track_arrays(plan)[0]
+        keys = cells[:, 0] * (1 << 32) + cells[:, 1]
+        object.__setattr__(plan, "_track_keys", keys)
+    return keys
+
+
+def _swaps(a: Plan, b: Plan, ia: np.ndarray | None = None, jb: np.ndarray | None = None) -> list[Conflict]:
+    """The earliest of a's steps c1 -> c2 while b steps c2 -> c1 over an overlapping interval (``ia``,
+    ``jb``: where in each the cells of both are, if known)."""
     if not (a.moving and b.moving) or len(a.cells) < 2 or len(b.cells) < 2:
         return []  # a fish that is not moving swaps with nobody
     (ca, ta), (cb, tb) = track_arrays(a), track_arrays(b)
-    ka, kb = _keys(ca), _keys(cb)
-    # step i of a (ka[i] -> ka[i + 1], not a wait) against step k of b backwards (kb[k + 1] -> kb[k])
-    both = ((ka[:-1, None] == kb[None, 1:]) & (ka[1:, None] == kb[None, :-1]) & (ka[:-1] != ka[1:])[:, None]
-            & (ta[:-1, None] <= tb[None, 1:]) & (tb[None, :-1] <= ta[1:, None]))
+    ka, kb = track_keys(a), track_keys(b)
+    if ia is None or jb is None:
+        at_a, at_b = cell_index(a), cell_index(b)
+        common = at_a.keys() & at_b.keys()
+        ia, jb = (np.array([k for c in common for k in at[c]], np.int64) for at in (at_a, at_b))
+    ina, inb = np.zeros(len(ka), bool), np.zeros(len(kb), bool)
+    ina[ia] = inb[jb] = True
+    # step i of a (ka[i] -> ka[i + 1], not a wait) against step k of b backwards (kb[k + 1] -> kb[k]),
+    # of the steps between cells of both
+    sa = np.nonzero(ina[:-1] & ina[1:] & (ka[:-1] != ka[1:]))[0]
+    sb = np.nonzero(inb[:-1] & inb[1:])[0]
+    both = ((ka[sa, None] == kb[None, sb + 1]) & (ka[sa + 1, None] == kb[None, sb])
+            & (ta[sa, None] <= tb[None, sb + 1]) & (tb[None, sb] <= ta[sa + 1, None]))
     if not both.any():
         return []
     i, k = np.nonzero(both)
+    i, k = sa[i], sb[k]
     t = np.maximum(ta[i], tb[k])
     j = int(np.argmin(t))
     return [Conflict("swap", (int(ca[i[j], 0]), int(ca[i[j], 1])), float(t[j]), b.fish)]
