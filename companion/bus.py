@@ -8,16 +8,15 @@ Key space::
     shoal/<fleet>/fish/<id>/status      state changes
     shoal/<fleet>/fish/<id>/alive       liveliness token
 
-Every payload there is UTF-8 JSON, encoding application/json, with a ``schema``
-field; ``cplan`` and ``cpose`` beside them are binary (`companion.compact`). The
-builders and validators below are the one definition of each JSON schema:
-writers, readers and tests all use them. Readers ignore unknown fields.
-Inside the companion a plan is a `Plan` value; `Plan.payload` and
-`Plan.from_payload` are its only conversions to and from the wire.
+Every payload there is UTF-8 JSON, encoding application/json, with a ``schema`` field; ``cplan`` and
+``cpose`` beside them are binary (`companion.compact`). The builders and validators below are the one
+definition of each JSON schema: writers, readers and tests all use them. Readers ignore unknown fields.
+Inside the companion a plan is a `Plan` value; `Plan.payload` and `Plan.from_payload` are its only
+conversions to and from the wire.
 
-Zenoh callbacks run on Zenoh's threads and must not block or call the API (zenoh-python
-docs), so the bus only parses and enqueues there (pausing only to give way to planning in
-a flood, `companion.pacing`); the daemon drains `Bus.inbox` on its own thread.
+Zenoh callbacks run on Zenoh's threads and must not block or call the API (zenoh-python docs), so the
+bus only parses and enqueues there (pausing only to give way to planning in a flood, `companion.pacing`);
+the daemon drains `Bus.inbox` on its own thread.
 """
 
 from __future__ import annotations
@@ -319,20 +318,17 @@ def encode(d: dict) -> bytes:
     return json.dumps(d, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
-# --------------------------------------------------------------------------
-# Session
-# --------------------------------------------------------------------------
+# ---- Session -------------------------------------------------------------
 
 
 def zenoh_config(mode: str = "peer", listen=(), connect=(), config_file: Path | None = None,
                  wait_for_router: bool = False) -> zenoh.Config:
     """One Config: the JSON5 file if given, then mode and endpoints; multicast scouting off.
 
-    Loopback and explicit endpoints by default, so nothing leaks onto a ship's LAN.
-    ``wait_for_router``: in client mode, opening the session waits (retrying
-    with Zenoh's backoff, 1 s growing to 4 s) until one of the ``connect``
-    endpoints answers, where Zenoh's own default gives up at once: a daemon on
-    a vehicle whose router is not up yet must wait for it, not exit.
+    Loopback and explicit endpoints by default, so nothing leaks onto a ship's LAN. ``wait_for_router``:
+    in client mode, opening the session waits (retrying with Zenoh's backoff, 1 s growing to 4 s) until
+    one of the ``connect`` endpoints answers, where Zenoh's own default gives up at once: a daemon on a
+    vehicle whose router is not up yet must wait for it, not exit.
     """
     conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
@@ -377,10 +373,7 @@ class Bus:
         self._tokens: dict[int, object] = {}
         self._queryables: dict[tuple[int, str], object] = {}
         self._publishers: dict[tuple[int, str], object] = {}
-        # The fish this bus announced. A session hears its own publications, and with 64 fish in one
-        # process, parsing them (and rebuilding every compact plan's track) back was two fifths of the
-        # interpreter's time, while the fish's own ticks waited for the lock, up to seconds each.
-        self._own: set[int] = set()
+        self._own: set[int] = set()  # the fish it announced: not read back (`announce`)
         base = f"shoal/{fleet}/fish"
         self._subs = [
             session.declare_subscriber(f"{base}/*/*", self._on_sample),
@@ -390,9 +383,8 @@ class Bus:
     # ---- outgoing ----------------------------------------------------------
 
     def announce(self, fish: int) -> None:
-        """Declare fish's liveliness token and its plan queryable. From now on the bus does not read
-        fish's samples: the companion serving it hands what it publishes to its siblings itself
-        (`companion.daemon.Companion.tell_siblings`)."""
+        """Declare fish's liveliness token and its plan queryable, and read its samples no more: its companion
+        hands them to its siblings (`companion.daemon.Companion.tell_siblings`), not parsed back."""
         self._own.add(fish)
         self._tokens[fish] = self.session.liveliness().declare_token(key(self.fleet, fish, "alive"))
         for topic in self.served:
@@ -457,9 +449,7 @@ class Bus:
             self._on_sample(reply.ok)
 
     def _on_sample(self, sample) -> None:
-        k = str(sample.key_expr)
-        parsed = parse_key(k)
-        if parsed is not None and parsed[1] in self._own:
+        if (parsed := parse_key(k := str(sample.key_expr))) is not None and parsed[1] in self._own:
             return  # one of this companion's fish (`announce`)
         with self.pacer.reading():  # gives way to planning (`companion.pacing`)
             msg = None if sample.kind != zenoh.SampleKind.PUT else self._parse(k, sample.payload.to_bytes())
