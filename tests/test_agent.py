@@ -437,6 +437,20 @@ def test_a_fish_that_stopped_right_ahead_stops_this_one_at_once(tmp_path):
     assert f.core.mem.replan.due == pytest.approx(100.1) and f.core.mem.replan.urgent_at == -math.inf
 
 
+def test_a_fish_that_stopped_in_this_ones_cell_does_not_stop_it_from_swimming_out(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.t, f.rc = 0.1, (2.5, 0.6)
+    # fish 1 stopped in [2, 0] too: stopping there as well, each would replan round the other's hold
+    # and stop again, a few times a second
+    here = Plan("t", 1, 7, T0, "holding", (2, 0), (9, 4), ((2, 0),), (T0,))
+    f.fleet.update_plan(here)
+    assert f.run(f.handle(ev.PlanHeard, here)) == [] and f.core.state == FishState.RUNNING
+    # one cell on, its hold is in the way again
+    ahead = Plan("t", 1, 8, T0, "holding", (2, 1), (9, 4), ((2, 0), (2, 1)), (T0, T0))
+    f.fleet.update_plan(ahead)
+    assert kinds(f.run(f.handle(ev.PlanHeard, ahead))) == ["Stop", "PublishPlan", "PublishStatus"]
+
+
 @pytest.mark.parametrize("took, stops", [((0.5, 1.0, 0.5), True), ((0.1, 0.1, 0.1), False)])
 def test_a_moving_fish_in_the_way_sooner_than_a_new_course_stops_this_one_first(tmp_path, took, stops):
     f = fish_2_after_fish_1(tmp_path)

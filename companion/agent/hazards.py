@@ -244,7 +244,12 @@ class Hazards:
         stop first when that fish is still right on its way."""
         if self.mem.plan is None or self.mem.state != FishState.RUNNING:
             return []
-        c = first_conflict(self.mem.remaining_plan(view.fleet_s), bound, check_margin(self.mem.margin_s))
+        rest = self.mem.remaining_plan(view.fleet_s)
+        # a still fish's hold over the cells this one stands in is there whether it stops or not: only
+        # swimming on gets it out (stopped for it, the two fish stopped and replanned for each other's
+        # holds in the same cell a few times a second)
+        c = first_conflict(rest if bound.moving else self.mem.beyond_here(view, rest), bound,
+                           check_margin(self.mem.margin_s))
         if c is None:
             return []
         ahead_s = c.t - view.fleet_s

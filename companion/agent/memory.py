@@ -19,9 +19,9 @@ from companion.agent.glitch import PositionCheck
 from companion.agent.replan import ReplanScheduler
 from companion.config import FishConfig, FleetConfig
 from companion.fleet import commit_until
-from companion.grid import Cell, Point
+from companion.grid import Cell, Point, cells_near
 from companion.schedule import Schedule
-from companion.track import nearest_index
+from companion.track import TRACK_HALFWIDTH_CELLS, nearest_index
 
 log = logging.getLogger("shoal.companion")
 
@@ -110,6 +110,15 @@ class FishMemory:
         """The fish's fractional (row, col)."""
         p = view.state.position
         return self.spec.ne_to_rc(*self.spec.latlon_to_ne(p.lat, p.lon))
+
+    def beyond_here(self, view: ev.VehicleView, plan: bus.Plan) -> bus.Plan:
+        """``plan`` from its first cell that is not one the fish stands in (its cell and those within
+        `TRACK_HALFWIDTH_CELLS` of where it is), or its last cell."""
+        here = cells_near(self.position(view), TRACK_HALFWIDTH_CELLS)
+        k = 0
+        while k + 1 < len(plan.cells) and plan.cells[k] in here:
+            k += 1
+        return dataclasses.replace(plan, cells=plan.cells[k:], times=plan.times[k:])
 
     def remaining_track(self, view: ev.VehicleView) -> list[Cell]:
         track = self.route.track if self.route is not None else []

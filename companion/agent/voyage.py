@@ -290,11 +290,7 @@ class Voyage:
         conflicts with what binds it (`FleetState.binding`) beyond the cells it stands in (a replan
         from here cannot avoid those: replanning for them only made it replan again and again, while
         the fish whose plan it runs into sees this one's cells committed and gives way)."""
-        plan, here = self.mem.plan, cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS)
-        k = 0
-        while k + 1 < len(plan.cells) and plan.cells[k] in here:
-            k += 1
-        ahead = dataclasses.replace(plan, cells=plan.cells[k:], times=plan.times[k:])
+        ahead = self.mem.beyond_here(view, self.mem.plan)
         c = self.fleet.first_binding_conflict(self.mem.fish.id, ahead, self.mem.commit_until(view.fleet_s),
                                               check_margin(self.mem.margin_s), view.mono_s)
         if c is not None:
