@@ -11,6 +11,9 @@ fish's plan in the fleet state and once with only the 3 that come next on the
 ring; medians and p95 over the fish.
 
     python -m companion.bench.crowd [--fish 64] [--seed 0]
+
+``shoal bench`` runs it with 64 fish (``--only crowd``) and reports the p95 ratio against its
+target of 2 x.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import time
 import numpy as np
 
 from companion.agent.planning import plan_route
-from companion.bench.core import nearest_rank
+from companion.bench.core import Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, nearest_rank
 from companion.bus import Plan
 from companion.config import PlannerConfig
 from companion.fleet import FleetState, commit_until
@@ -36,6 +39,7 @@ from companion.world import WorldView
 SEC_PER_CELL = 1.25  # 1 m cells at 0.8 m/s
 MARGIN_S = 3.0
 T0 = 1000.0
+FISH = 64
 
 
 def ring(fish: int, size: int = 64) -> list[tuple[int, int]]:
@@ -76,21 +80,48 @@ def plan_times(fish: int, others: int, seed: int) -> list[float]:
     return out
 
 
+def compare(fish: int, seed: int) -> tuple[list[float], list[float]]:
+    """Seconds per route with 3 other plans reserved and with all the others."""
+    plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # compile the kernels first
+    return plan_times(fish, 3, seed), plan_times(fish, fish - 1, seed)
+
+
+def run_crowd(opts: BenchOptions, progress: Progress) -> BenchOutput:
+    """`shoal bench`'s ``crowd``: 64 fish, with the suite's seed."""
+    progress.step("64 routes with 3 other plans, then with 63", n=0)
+    few, many = compare(FISH, opts.seed)
+    progress.step(n=1)
+    table = Table("crowd", f"Planning one route on 64 x 64 in a ring of {FISH} crossing fish (ms)",
+                  ["other plans reserved", "median", "p95", "max", "routes"])
+    for n, ts in ((3, few), (FISH - 1, many)):
+        table.rows.append([n, f"{statistics.median(ts) * 1e3:.1f}", f"{nearest_rank(ts, 95) * 1e3:.1f}",
+                           f"{max(ts) * 1e3:.1f}", len(ts)])
+    ratio = nearest_rank(many, 95) / nearest_rank(few, 95)
+    table.notes.append(f"python -m companion.bench.crowd --seed {opts.seed}; each fish plans as the lowest in "
+                       "priority, from the fleet state to a route (fallbacks included).")
+    target = Target(f"planning under load: p95, 64 x 64, {FISH - 1} other plans against 3", "<= 2 x",
+                    f"{ratio:.2f} x ({table.rows[1][2]} ms against {table.rows[0][2]} ms)", ratio <= 2.0)
+    return BenchOutput([table], [target])
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m companion.bench.crowd", description=__doc__.splitlines()[0])
-    ap.add_argument("--fish", type=int, default=64)
+    ap.add_argument("--fish", type=int, default=FISH)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     if args.fish < 8:
         ap.error("--fish must be at least 8")
-    plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # compile the kernels first
-    few, many = plan_times(args.fish, 3, args.seed), plan_times(args.fish, args.fish - 1, args.seed)
+    few, many = compare(args.fish, args.seed)
     for name, ts in ((f"{3} other plans", few), (f"{args.fish - 1} other plans", many)):
         print(f"{name:>16}: median {statistics.median(ts) * 1e3:6.1f} ms, p95 {nearest_rank(ts, 95) * 1e3:6.1f} ms, "
               f"max {max(ts) * 1e3:6.1f} ms over {len(ts)} routes")
     ratio = nearest_rank(many, 95) / nearest_rank(few, 95)
     print(f"p95 ratio: {ratio:.2f} x (target: within 2 x)")
     return 0
+
+
+BENCHMARK = Benchmark("crowd", "planning one route with 63 other fish's plans reserved, against 3", lambda opts: 1,
+                      run_crowd)
 
 
 if __name__ == "__main__":

@@ -15,12 +15,13 @@ import sys
 import time
 from pathlib import Path
 
-from companion.bench import fleet, moving, planner, replan, upload
+from companion.bench import crowd, fleet, moving, planner, replan, upload
 from companion.bench.core import BenchOptions, Progress
 from companion.bench.report import load_average, machine_info, render_markdown, targets_table, write_report
 
 # In the order they run and report.
-BENCHMARKS = (planner.BENCHMARK, replan.BENCHMARK, upload.BENCHMARK, fleet.BENCHMARK, moving.BENCHMARK)
+BENCHMARKS = (planner.BENCHMARK, crowd.BENCHMARK, replan.BENCHMARK, upload.BENCHMARK, fleet.BENCHMARK,
+              moving.BENCHMARK)
 BY_NAME = {b.name: b for b in BENCHMARKS}
 
 
