@@ -246,8 +246,8 @@ class Hazards:
             return []
         rest = self.mem.remaining_plan(view.fleet_s)
         # a still fish's hold over the cells this one stands in is there whether it stops or not: only
-        # swimming on gets it out (stopped for it, the two fish stopped and replanned for each other's
-        # holds in the same cell a few times a second)
+        # swimming on gets it out (two fish at rest in one cell that stop for each other's holds replan,
+        # set off and stop again, a few times a second)
         c = first_conflict(rest if bound.moving else self.mem.beyond_here(view, rest), bound,
                            check_margin(self.mem.margin_s))
         if c is None:
