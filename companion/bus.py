@@ -373,19 +373,19 @@ class Bus:
         self._tokens: dict[int, object] = {}
         self._queryables: dict[tuple[int, str], object] = {}
         self._publishers: dict[tuple[int, str], object] = {}
-        self._own: set[int] = set()  # the fish it announced: not read back (`announce`)
         base = f"shoal/{fleet}/fish"
         self._subs = [
-            session.declare_subscriber(f"{base}/*/*", self._on_sample),
+            # not this session's own publications: its companion hands its fish's to their siblings
+            # (`companion.daemon.Companion.tell_siblings`); with 64 fish in one process, parsing them
+            # back took two fifths of the interpreter's time
+            session.declare_subscriber(f"{base}/*/*", self._on_sample, allowed_origin=zenoh.Locality.REMOTE),
             session.liveliness().declare_subscriber(f"{base}/*/alive", self._on_alive, history=True),
         ]
 
     # ---- outgoing ----------------------------------------------------------
 
     def announce(self, fish: int) -> None:
-        """Declare fish's liveliness token and its plan queryable, and read its samples no more: its companion
-        hands them to its siblings (`companion.daemon.Companion.tell_siblings`), not parsed back."""
-        self._own.add(fish)
+        """Declare fish's liveliness token and its plan queryable."""
         self._tokens[fish] = self.session.liveliness().declare_token(key(self.fleet, fish, "alive"))
         for topic in self.served:
             k = key(self.fleet, fish, topic)
@@ -393,7 +393,6 @@ class Bus:
                 k, lambda q, k=k, f=fish, t=topic: self._on_query(q, k, (f, t)))
 
     def withdraw(self, fish: int) -> None:
-        self._own.discard(fish)
         for obj in [self._tokens.pop(fish, None)] + [self._queryables.pop(k) for k in list(self._queryables)
                                                       if k[0] == fish]:
             if obj is not None:
@@ -449,10 +448,9 @@ class Bus:
             self._on_sample(reply.ok)
 
     def _on_sample(self, sample) -> None:
-        if (parsed := parse_key(k := str(sample.key_expr))) is not None and parsed[1] in self._own:
-            return  # one of this companion's fish (`announce`)
         with self.pacer.reading():  # gives way to planning (`companion.pacing`)
-            msg = None if sample.kind != zenoh.SampleKind.PUT else self._parse(k, sample.payload.to_bytes())
+            msg = None if sample.kind != zenoh.SampleKind.PUT else self._parse(str(sample.key_expr),
+                                                                               sample.payload.to_bytes())
             if msg is not None:
                 self.inbox.put(msg)
 

@@ -125,7 +125,8 @@ class Companion:
                     # its latest plan, which nothing repeats: it joined, or its link (or ours) came back
                     self.bus.ask_plan(msg.fish)
             return
-        # another process's fish: the bus does not read this one's own (`Bus.announce`)
+        if msg.fish in self.local_ids:
+            return  # one of this process's fish, published elsewhere: its agent is what it says
         now = time.monotonic()
         self.heard.note(msg.fish, now)
         if msg.topic == "pose":

@@ -372,13 +372,14 @@ def test_a_plan_repeats_compact_once_and_as_json_every_time(two_sessions):
     reader.close()
 
 
-def test_a_bus_does_not_read_back_the_fish_it_announced_and_reads_the_others(two_sessions):
+def test_a_bus_does_not_read_back_its_own_session_and_reads_the_others(two_sessions):
     # its companion hands what its own fish publish to their siblings itself
     sa, sb = two_sessions
     writer, reader = compact.ThinBus(sa, "demo", SPEC, write=True), compact.ThinBus(sb, "demo", SPEC)
-    other = bus.Bus(sa, "demo")  # another fish's publisher on the same session
+    other = bus.Bus(sb, "demo")  # another companion's fish, on the other session
     writer.announce(3)
     wait_for_route(sa, sb)
+    wait_for_route(sb, sa)
     plan = moving_plan([(0, 0), (0, 4), (4, 4)], T0)
     writer.publish_plan(plan)
     for _ in range(2):  # both forms reach the other session
@@ -396,8 +397,5 @@ def test_a_bus_does_not_read_back_the_fish_it_announced_and_reads_the_others(two
 
     wait_until(heard_pose)
     assert [(m.topic, m.fish) for m in seen if m.topic != "alive"] == [("pose", 4)]  # nothing of fish 3
-    writer.withdraw(3)
-    writer.publish_plan(dataclasses.replace(plan, seq=plan.seq + 1))
-    assert next_message(writer, "plan").data["seq"] == plan.seq + 1  # withdrawn: heard like any other
     for b in (writer, reader, other):
         b.close()

@@ -94,10 +94,13 @@ def test_two_fish_swap_through_a_corridor_share_obstacles_and_serve_late_joiners
         latest = run.recorder.latest()
         assert sorted(replies, key=lambda p: p["fish"]) == [latest[1], latest[2]]
         assert [p["status"] for p in replies] == ["reached", "reached"]
-        # (d) fish 1's sonar finds the uncharted cell; fish 2 hears of it and adds it to its own map
-        reported = [d for k, d in run.recorder.samples if k == f"shoal/{run.fleet}/fish/1/obstacles"]
-        assert any(list(UNCHARTED) in d["cells"] for d in reported), reported
-        heard = [ln for ln in run.output().splitlines() if "fish 2: fish 1: obstacle cells added" in ln]
+        # (d) a fish's sonar finds the uncharted cell (fish 1's, or fish 2's if it sees it first from the
+        # corridor); the other fish hears of it and adds it to its own map
+        finder = next((d["fish"] for k, d in run.recorder.samples if k.endswith("/obstacles")
+                       and list(UNCHARTED) in d["cells"]), None)
+        assert finder in (1, 2), [d for k, d in run.recorder.samples if k.endswith("/obstacles")]
+        told = 3 - finder
+        heard = [ln for ln in run.output().splitlines() if f"fish {told}: fish {finder}: obstacle cells added" in ln]
         assert any(list(UNCHARTED) in json.loads(ln.split("added ", 1)[1]) for ln in heard), run.output()[-4000:]
         run.assert_arrived_without_collisions()
         assert {(3, c) for c in range(6, 10)} <= run.shared_cells()  # both swam the corridor
