@@ -318,7 +318,9 @@ def encode(d: dict) -> bytes:
     return json.dumps(d, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
-# ---- Session -------------------------------------------------------------
+# --------------------------------------------------------------------------
+# Session
+# --------------------------------------------------------------------------
 
 
 def zenoh_config(mode: str = "peer", listen=(), connect=(), config_file: Path | None = None,

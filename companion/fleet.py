@@ -150,13 +150,11 @@ def reservations_for(plans: Iterable[Plan], t0: float, sec_per_cell: float, marg
 
 def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
     """The earliest conflict between two timed plans, or None."""
-    at_a, at_b = cell_index(mine), cell_index(other)
-    common = at_a.keys() & at_b.keys()
-    if not common:
-        return None  # a vertex conflict and a swap both need a cell in common; most pairs have none
     # only the entries in cells in common: two crossing tracks share a few of their hundreds of cells,
     # and every fish checks its plan against each plan it hears and every other one every 2 s
-    ia, jb = (np.array(sorted(k for c in common for k in at[c]), np.int64) for at in (at_a, at_b))
+    ia, jb = _shared(mine, other)
+    if not len(ia):
+        return None  # a vertex conflict and a swap both need a cell in common; most pairs have none
     ka, kb = track_keys(mine), track_keys(other)
     a, b = occupancy(mine, 0.0), occupancy(other, margin_s)
     # every pair of intervals, one of each plan, in the same cell and overlapping in time
@@ -170,6 +168,13 @@ def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
         found.append(Conflict("vertex", (int(a.cells[i[k], 0]), int(a.cells[i[k], 1])), float(t[k]), other.fish))
     found.extend(_swaps(mine, other, ia, jb))
     return min(found, key=lambda c: c.t) if found else None
+
+
+def _shared(a: Plan, b: Plan) -> tuple[np.ndarray, np.ndarray]:
+    """Where in each plan the cells of both are, in plan order (empty when they share none)."""
+    at_a, at_b = cell_index(a), cell_index(b)
+    common = at_a.keys() & at_b.keys()
+    return tuple(np.array(sorted(k for c in common for k in at[c]), np.int64) for at in (at_a, at_b))
 
 
 def cell_index(plan: Plan) -> dict[Cell, list[int]]:
@@ -202,9 +207,7 @@ def _swaps(a: Plan, b: Plan, ia: np.ndarray | None = None, jb: np.ndarray | None
     (ca, ta), (cb, tb) = track_arrays(a), track_arrays(b)
     ka, kb = track_keys(a), track_keys(b)
     if ia is None or jb is None:
-        at_a, at_b = cell_index(a), cell_index(b)
-        common = at_a.keys() & at_b.keys()
-        ia, jb = (np.array([k for c in common for k in at[c]], np.int64) for at in (at_a, at_b))
+        ia, jb = _shared(a, b)
     ina, inb = np.zeros(len(ka), bool), np.zeros(len(kb), bool)
     ina[ia] = inb[jb] = True
     # step i of a (ka[i] -> ka[i + 1], not a wait) against step k of b backwards (kb[k + 1] -> kb[k]),

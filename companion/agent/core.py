@@ -39,9 +39,8 @@ from companion.agent.memory import FishMemory, FishState
 from companion.agent.voyage import Voyage
 from companion.config import FishConfig, FleetConfig
 from companion.fleet import Conflict, FleetState, check_margin, first_conflict
-from companion.grid import cells_near
 from companion.mavlink import MODE_AUTO
-from companion.track import TRACK_HALFWIDTH_CELLS, distance_to_track, nearest_index
+from companion.track import distance_to_track, nearest_index
 from companion.world import WorldView
 
 POSE_PERIOD_S = 0.5
@@ -206,9 +205,8 @@ class FishCore:
 
     def _waiting_plan(self, view: ev.VehicleView) -> bus.Plan:
         """Where this fish waits, as a still plan: the cells round it, from now on, for good."""
-        here = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
         return bus.still_plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, "holding", self.mem.cell(view),
-                              here, self.mem.goal, self.mem.spec, 0)
+                              self.mem.cells_here(view), self.mem.goal, self.mem.spec, 0)
 
     def _on_link_check(self, e: ev.LinkCheck) -> list:
         """Lost -> back and back; a fish that was moving replans when it is back."""

@@ -111,10 +111,14 @@ class FishMemory:
         p = view.state.position
         return self.spec.ne_to_rc(*self.spec.latlon_to_ne(p.lat, p.lon))
 
+    def cells_here(self, view: ev.VehicleView) -> set[Cell]:
+        """The cells the fish stands in: its own and those within `TRACK_HALFWIDTH_CELLS` of where it is
+        (it may be anywhere in its cell), on the grid."""
+        return {c for c in cells_near(self.position(view), TRACK_HALFWIDTH_CELLS) if self.spec.contains(c)}
+
     def beyond_here(self, view: ev.VehicleView, plan: bus.Plan) -> bus.Plan:
-        """``plan`` from its first cell that is not one the fish stands in (its cell and those within
-        `TRACK_HALFWIDTH_CELLS` of where it is), or its last cell."""
-        here = cells_near(self.position(view), TRACK_HALFWIDTH_CELLS)
+        """``plan`` from its first cell that is not one the fish stands in (`cells_here`), or its last cell."""
+        here = self.cells_here(view)
         k = 0
         while k + 1 < len(plan.cells) and plan.cells[k] in here:
             k += 1

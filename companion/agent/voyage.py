@@ -145,7 +145,7 @@ class Voyage:
                                      new_only=not self.mem.stopped)
         # a conflict in the cells the fish stands in is there whether it starts or not (the other fish
         # plans round its hold): not starting would only make it replan into the same one again
-        if c is not None and c.cell not in cells_near(self.mem.position(e.view), TRACK_HALFWIDTH_CELLS):
+        if c is not None and c.cell not in self.mem.cells_here(e.view):
             # the fleet changed during a slow upload (a fish stopped on the new way, a new plan crosses
             # it): starting would take this fish into it before the next check could stop it. A stopped
             # fish waits anyway, and checks every plan. A moving one set off late only shifts its times
@@ -300,8 +300,7 @@ class Voyage:
         """Publish a plan that holds ``cell`` and every cell within `TRACK_HALFWIDTH_CELLS` of where the
         fish is, for good (a fish stops anywhere in its cell); ``coast``: it is being stopped, and the
         cells it swims on its track until the stop takes effect too."""
-        held = {c for c in cells_near(self.mem.position(view), TRACK_HALFWIDTH_CELLS) if self.mem.spec.contains(c)}
-        held |= self._coasting(view) if coast else set()
+        held = self.mem.cells_here(view) | (self._coasting(view) if coast else set())
         stamp = compact.quantized_stamp(view.fleet_s)
         plan = bus.still_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), stamp, status, cell, held,
                               self.mem.goal, self.mem.spec, self.mem.replans)
