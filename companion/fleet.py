@@ -1,17 +1,9 @@
 """What the other fish have planned, and the fleet rules: reservations, conflicts, who yields to whom.
 
-A plan's ``cells``/``times`` (fleet clock) say that the fish occupies
-``cells[k]`` from ``times[k]`` to ``times[k+1]``; the last cell (its goal, or
-where it holds) from its time on, for good. Widened by the safety margin m,
-each becomes a reservation ``(cell, times[k] - m, times[k+1] + m)``. A
-plan's committed part (`committed`) ends at its ``until`` instead. A plan
-that is not moving (no_path, holding, reached) holds every one of its cells
-for good: the cells round the point where its fish stopped, which can be
-anywhere in its cell (a reader that holds only the last cell for good sees
-the others held for an instant: nothing is lost).
-
-Conflicts: two fish in the same cell at overlapping (widened) times, or two
-fish swapping adjacent cells in the same interval.
+What a plan occupies, widened by the safety margin, and when two plans conflict
+is `companion.conflict`: the reservations another fish plans round
+(`reservations_for`) and the conflicts a published plan is checked for. A
+plan's committed part (`committed`) ends at its ``until``.
 
 The rules, each with the hazard it prevents:
 
@@ -51,16 +43,14 @@ from __future__ import annotations
 
 import bisect
 import collections
-import dataclasses
-import math
 import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-import numpy as np
 
 from companion.bus import Plan
+from companion.conflict import Conflict, first_conflict, occupancy, sliced
 from companion.grid import Cell
 from companion.planner import Reservations
 
@@ -80,40 +70,6 @@ AROUND_CELLS = 2
 TRAIL_S = 2.0
 
 
-@dataclass(frozen=True)
-class Conflict:
-    kind: str  # "vertex" or "swap"
-    cell: Cell
-    t: float
-    other: int
-
-    def __str__(self) -> str:
-        return f"{self.kind} conflict with fish {self.other} at {list(self.cell)} t={self.t:.1f}"
-
-
-def track_arrays(plan: Plan) -> tuple[np.ndarray, np.ndarray]:
-    """A plan's cells, as an (n, 2) integer array, and its times: made once per plan and kept on it, as
-    every fish checks its plan against each plan it hears and again every few seconds. (Not with
-    functools.cached_property, which up to Python 3.11 takes one lock for every plan: 64 fish's threads
-    queued on it. Two threads that make them at once make the same arrays.)"""
-    arrays = plan.__dict__.get("_track_arrays")
-    if arrays is None:
-        arrays = (np.asarray(plan.cells, np.int64).reshape(-1, 2), np.asarray(plan.times, float))
-        object.__setattr__(plan, "_track_arrays", arrays)
-    return arrays
-
-
-def occupancy(plan: Plan, margin_s: float) -> Reservations:
-    """The widened occupancy intervals of a plan (see module docstring), by its ``slack_s`` too."""
-    cells, times = track_arrays(plan)
-    margin_s += plan.slack_s
-    if plan.moving:
-        t_out = np.append(times[1:], math.inf if plan.until is None else plan.until)
-    else:
-        t_out = np.full(len(times), math.inf)
-    return Reservations(cells, times - margin_s, t_out + margin_s)
-
-
 def committed(plan: Plan, until: float) -> Plan:
     """The part of a moving plan its fish is bound to by ``until`` (fleet clock): the cells it enters
     by then, the last one held until the plan leaves it (``until``), not for good.
@@ -128,7 +84,7 @@ def committed(plan: Plan, until: float) -> Plan:
     n = max(bisect.bisect_right(times, until), 1)
     if n >= len(times):
         return plan
-    return dataclasses.replace(plan, cells=plan.cells[:n], times=times[:n], until=times[n])
+    return sliced(plan, 0, n, until=times[n])
 
 
 def commit_until(now: float, sec_per_cell: float) -> float:
@@ -146,83 +102,6 @@ def reservations_for(plans: Iterable[Plan], t0: float, sec_per_cell: float, marg
     """The `Reservations` a fish plans around, from the plans it must respect."""
     return Reservations.join((occupancy(plan, margin_s) for plan in plans),
                              t0=t0, sec_per_cell=sec_per_cell, wait_s=wait_s)
-
-
-def first_conflict(mine: Plan, other: Plan, margin_s: float) -> Conflict | None:
-    """The earliest conflict between two timed plans, or None."""
-    # only the entries in cells in common: two crossing tracks share a few of their hundreds of cells,
-    # and every fish checks its plan against each plan it hears and every other one every 2 s
-    ia, jb = _shared(mine, other)
-    if not len(ia):
-        return None  # a vertex conflict and a swap both need a cell in common; most pairs have none
-    ka, kb = track_keys(mine), track_keys(other)
-    a, b = occupancy(mine, 0.0), occupancy(other, margin_s)
-    # every pair of intervals, one of each plan, in the same cell and overlapping in time
-    both = ((ka[ia, None] == kb[None, jb]) & (a.lo[ia, None] <= b.hi[None, jb]) & (b.lo[None, jb] <= a.hi[ia, None]))
-    found: list[Conflict] = []
-    if both.any():
-        i, j = np.nonzero(both)
-        i, j = ia[i], jb[j]
-        t = np.maximum(a.lo[i], b.lo[j])
-        k = int(np.argmin(t))  # the earliest; of equals, the first cell along this fish's plan
-        found.append(Conflict("vertex", (int(a.cells[i[k], 0]), int(a.cells[i[k], 1])), float(t[k]), other.fish))
-    found.extend(_swaps(mine, other, ia, jb))
-    return min(found, key=lambda c: c.t) if found else None
-
-
-def _shared(a: Plan, b: Plan) -> tuple[np.ndarray, np.ndarray]:
-    """Where in each plan the cells of both are, in plan order (empty when they share none)."""
-    at_a, at_b = cell_index(a), cell_index(b)
-    common = at_a.keys() & at_b.keys()
-    return tuple(np.array(sorted(k for c in common for k in at[c]), np.int64) for at in (at_a, at_b))
-
-
-def cell_index(plan: Plan) -> dict[Cell, list[int]]:
-    """Where in the plan each of its cells is; kept on the plan, as its `track_arrays`."""
-    at = plan.__dict__.get("_cell_index")
-    if at is None:
-        at = {}
-        for k, c in enumerate(plan.cells):
-            at.setdefault(c, []).append(k)
-        object.__setattr__(plan, "_cell_index", at)
-    return at
-
-
-def track_keys(plan: Plan) -> np.ndarray:
-    """One integer per cell of the plan, equal for equal cells (rows and columns within +-2**31); kept on
-    the plan, as its `track_arrays`."""
-    keys = plan.__dict__.get("_track_keys")
-    if keys is None:
-        cells = track_arrays(plan)[0]
-        keys = cells[:, 0] * (1 << 32) + cells[:, 1]
-        object.__setattr__(plan, "_track_keys", keys)
-    return keys
-
-
-def _swaps(a: Plan, b: Plan, ia: np.ndarray | None = None, jb: np.ndarray | None = None) -> list[Conflict]:
-    """The earliest of a's steps c1 -> c2 while b steps c2 -> c1 over an overlapping interval (``ia``,
-    ``jb``: where in each the cells of both are, if known)."""
-    if not (a.moving and b.moving) or len(a.cells) < 2 or len(b.cells) < 2:
-        return []  # a fish that is not moving swaps with nobody
-    (ca, ta), (cb, tb) = track_arrays(a), track_arrays(b)
-    ka, kb = track_keys(a), track_keys(b)
-    if ia is None or jb is None:
-        ia, jb = _shared(a, b)
-    ina, inb = np.zeros(len(ka), bool), np.zeros(len(kb), bool)
-    ina[ia] = inb[jb] = True
-    # step i of a (ka[i] -> ka[i + 1], not a wait) against step k of b backwards (kb[k + 1] -> kb[k]),
-    # of the steps between cells of both
-    sa = np.nonzero(ina[:-1] & ina[1:] & (ka[:-1] != ka[1:]))[0]
-    sb = np.nonzero(inb[:-1] & inb[1:])[0]
-    both = ((ka[sa, None] == kb[None, sb + 1]) & (ka[sa + 1, None] == kb[None, sb])
-            & (ta[sa, None] <= tb[None, sb + 1]) & (tb[None, sb] <= ta[sa + 1, None]))
-    if not both.any():
-        return []
-    i, k = np.nonzero(both)
-    i, k = sa[i], sb[k]
-    t = np.maximum(ta[i], tb[k])
-    j = int(np.argmin(t))
-    return [Conflict("swap", (int(ca[i[j], 0]), int(ca[i[j], 1])), float(t[j]), b.fish)]
 
 
 def outranks(a_priority: int, a_id: int, b_priority: int, b_id: int) -> bool:
@@ -420,7 +299,7 @@ class FleetState:
             return None  # released: its last plan no longer holds its cells
         slack = self._slack.get((fish, plan.fish), 0.0)
         if slack:
-            plan = dataclasses.replace(plan, slack_s=slack)
+            plan = sliced(plan, 0, slack_s=slack)
         if self.respects_all(fish, plan):
             return plan
         return None if commit_until is None else committed(plan, commit_until + plan.react_s)

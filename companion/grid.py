@@ -14,7 +14,7 @@ It also holds the paper's grid numbering (cells numbered left to right, top to
 bottom), the map file loaders (MovingAI ``.map`` and ``.npy``) and the raster
 geometry every other module uses: the exact supercover of a segment between
 cell centres (`segment_cells`, the planner's line of sight), the ray traversal
-from any point (`ray_cells`, sonar beams) and the band round a segment built
+from any point (`companion.rays.ray_cells`, sonar beams) and the band round a segment built
 on it (`band_cells`, published tracks and clear-line checks).
 
 Two traversals because they answer two questions: between cell centres the
@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from companion.rays import ray_cells
 
 EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius
 
@@ -336,44 +338,6 @@ def format_movingai(grid: np.ndarray) -> str:
 def random_grid(rows: int, cols: int, density: float, rng: np.random.Generator) -> np.ndarray:
     """A random obstacle grid, each cell blocked with probability ``density``."""
     return rng.random((rows, cols)) < density
-
-
-def ray_cells(row: float, col: float, bearing_rad: float, length_cells: float):
-    """The cells a ray passes from fractional ``(row, col)`` along a bearing, in order, with entry distances.
-
-    Yields ``((r, c), t_enter)``, starting with the origin cell at 0.0, up to
-    ``length_cells``. Bearing 0 = north (towards row 0), pi/2 = east. Where the
-    ray crosses a grid corner exactly, the diagonal cell follows (the two side
-    cells are not yielded). Amanatides & Woo's voxel traversal.
-
-    >>> [c for c, _ in ray_cells(0.5, 0.5, math.pi / 2, 2.0)]
-    [(0, 0), (0, 1), (0, 2)]
-    """
-    r, c = math.floor(row), math.floor(col)
-    dr, dc = -math.cos(bearing_rad), math.sin(bearing_rad)
-    step_r, t_r, dt_r = _ray_axis(row, dr)
-    step_c, t_c, dt_c = _ray_axis(col, dc)
-    yield (r, c), 0.0
-    while True:
-        t = min(t_r, t_c)
-        if t > length_cells:
-            return
-        if abs(t_r - t_c) <= 1e-12:
-            r, c, t_r, t_c = r + step_r, c + step_c, t_r + dt_r, t_c + dt_c
-        elif t_r < t_c:
-            r, t_r = r + step_r, t_r + dt_r
-        else:
-            c, t_c = c + step_c, t_c + dt_c
-        yield (r, c), t
-
-
-def _ray_axis(x: float, d: float) -> tuple[int, float, float]:
-    """Step, distance to the first boundary and distance between boundaries along one axis."""
-    if abs(d) < 1e-15:
-        return 0, math.inf, math.inf
-    if d > 0:
-        return 1, (math.floor(x) + 1 - x) / d, 1 / d
-    return -1, (x - math.floor(x)) / -d, 1 / -d
 
 
 # --------------------------------------------------------------------------

@@ -36,7 +36,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.grid import Cell, GridSpec, ray_cells
+from companion.grid import Cell, GridSpec
+from companion.rays import ray_cells, scan_cells
 
 HIT = 0.9
 MISS = -0.4
@@ -393,45 +394,13 @@ class WorldView:
         """Add one scan taken at (north, east); ``ignore`` holds cells to leave alone (other fish).
         The cell the fish is in is never marked: its own beams start there."""
         row, col = self.spec.ne_to_rc(north_m, east_m)
-        own = (math.floor(row), math.floor(col))
-        delta: dict[Cell, float] = {}
-        for bearing, rng in zip(scan.bearings_deg, scan.ranges_m):
-            length = (scan.max_range_m if rng is None else rng) / self.spec.cell_m
-            hit_at = None if rng is None else length
-            crossed = [(cell, t) for cell, t in ray_cells(row, col, math.radians(bearing), length + 1e-6)
-                       if hit_at is None or t < hit_at - 1e-6]
-            ends = [t for _, t in crossed[1:]] + [length]
-            for (cell, t), t_out in zip(crossed, ends):
-                if cell != own and t_out - t >= GRAZE_CELLS and delta.get(cell) != HIT:
-                    delta[cell] = MISS  # a hit outweighs a miss from another beam of the same ping
-            if hit_at is not None:
-                end = self._hit_cell(row, col, bearing, hit_at)
-                if end is not None and end != own:
-                    delta[end] = HIT
+        cell_m = self.spec.cell_m
+        lengths = [(scan.max_range_m if rng is None else rng) / cell_m for rng in scan.ranges_m]
+        rs, cs, hit = scan_cells(row, col, np.array([math.radians(b) for b in scan.bearings_deg], float),
+                                 np.array(lengths, float), np.array([rng is not None for rng in scan.ranges_m], bool),
+                                 self.chart, GRAZE_CELLS, EXPLAIN_RADIUS_CELLS)
+        delta = {(r, c): HIT if h else MISS for r, c, h in zip(rs.tolist(), cs.tolist(), hit.tolist())}
         return self._apply(delta, ignore, now)
-
-    def _hit_cell(self, row: float, col: float, bearing_deg: float, dist_cells: float) -> Cell | None:
-        """The cell a return came from; None when a charted cell explains it.
-
-        The beam stops on the boundary of the blocked cell (ranges are whole
-        centimetres, and the pose is up to one position message old), and a beam
-        through a corner stops at a side cell it only touches. So a charted cell
-        within `EXPLAIN_RADIUS_CELLS` of the hit point explains the echo (no new
-        evidence); otherwise the echo belongs to the cell the beam was entering.
-        """
-        b = math.radians(bearing_deg)
-        pr, pc = row - dist_cells * math.cos(b), col + dist_cells * math.sin(b)
-        rad = EXPLAIN_RADIUS_CELLS
-        for r in range(math.floor(pr - rad), math.floor(pr + rad) + 1):
-            for c in range(math.floor(pc - rad), math.floor(pc + rad) + 1):
-                if not (0 <= r < self.spec.rows and 0 <= c < self.spec.cols) or not self.chart[r, c]:
-                    continue
-                dr = max(r - pr, 0.0, pr - (r + 1))
-                dc = max(c - pc, 0.0, pc - (c + 1))
-                if math.hypot(dr, dc) <= rad:
-                    return None
-        d = dist_cells + 0.02
-        return math.floor(row - d * math.cos(b)), math.floor(col + d * math.sin(b))
 
     def add_reported(self, cells, ignore: set[Cell] = frozenset(), now: float = 0.0, cleared=()) -> Change:
         """Merge another fish's report: its new obstacle cells count as a confirmed hit each, and
@@ -453,23 +422,30 @@ class WorldView:
         return self._apply({cell: min(0.0, CLEAR_AT - 0.1 - self.logodds[r, c])}, (), now)
 
     def _apply(self, delta: dict[Cell, float], ignore, now: float) -> Change:
+        """Add each cell's log-odds change (on the grid, not charted, not in ``ignore``), in order."""
         change = Change()
-        for cell, d in delta.items():
-            r, c = cell
-            if not (0 <= r < self.spec.rows and 0 <= c < self.spec.cols) or cell in ignore or self.chart[r, c]:
-                continue
-            before = self._blocked[r, c]
-            self.logodds[r, c] = min(max(self.logodds[r, c] + d, LOGODDS_MIN), LOGODDS_MAX)
-            blocked = self.logodds[r, c] >= (CLEAR_AT if before else BLOCKED_AT)
-            if d < 0 and self.logodds[r, c] <= SEEN_FREE_AT:
-                self.free_at[cell] = now
-            if blocked != before:
-                self._blocked[r, c] = blocked
-                (change.blocked if blocked else change.cleared).add(cell)
-                appeared = bool(blocked) and now - self.free_at.get(cell, -math.inf) <= MOVING_WINDOW_S
-                self.changes.append((now, cell, bool(blocked), appeared))
-                if blocked:
-                    self.seen_at[cell] = now
+        rows, cols = self.spec.shape
+        cells = [cell for cell in delta if 0 <= cell[0] < rows and 0 <= cell[1] < cols and cell not in ignore]
+        if not cells:
+            return change
+        # whole arrays: a ping tells of dozens of cells, and 64 fish's sonars ping five times a second
+        rs, cs = np.array(cells).T
+        d = np.array([delta[c] for c in cells])
+        mine = ~self.chart[rs, cs]
+        rs, cs, d = rs[mine], cs[mine], d[mine]
+        cells = [c for c, m in zip(cells, mine.tolist()) if m]
+        before = self._blocked[rs, cs]
+        odds = np.minimum(np.maximum(self.logodds[rs, cs] + d, LOGODDS_MIN), LOGODDS_MAX)
+        self.logodds[rs, cs] = odds
+        for i in np.flatnonzero((d < 0) & (odds <= SEEN_FREE_AT)).tolist():
+            self.free_at[cells[i]] = now
+        blocked = odds >= np.where(before, CLEAR_AT, BLOCKED_AT)
+        for i in np.flatnonzero(blocked != before).tolist():
+            cell, now_blocked = cells[i], bool(blocked[i])
+            self._blocked[cell] = now_blocked
+            (change.blocked if now_blocked else change.cleared).add(cell)
+            appeared = now_blocked and now - self.free_at.get(cell, -math.inf) <= MOVING_WINDOW_S
+            self.changes.append((now, cell, now_blocked, appeared))
+            if now_blocked:
+                self.seen_at[cell] = now
         return change
-
-

@@ -44,7 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.grid import GridSpec, ray_cells
+from companion.grid import GridSpec
+from companion.rays import ray_cells
 from companion.mavlink import mavlink
 from sitl.scenario import MAX_SECTORS, SonarConfig
 

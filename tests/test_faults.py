@@ -8,7 +8,8 @@ from companion import bus
 from companion.agent.glitch import PositionCheck
 from companion.busloss import bus_lost, silent_hold, within_reach
 from companion.clocks import ClockOffsets, own_offset
-from companion.fleet import FleetState, first_conflict
+from companion.conflict import first_conflict
+from companion.fleet import FleetState
 from companion.grid import GridSpec
 from companion.mavlink.vehicle_state import GlobalPosition
 

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.bus import Plan
-from companion.fleet import TRAIL_S, FleetState, _swaps, committed, first_conflict, occupancy, outranks
+from companion.conflict import first_conflict, first_swap, occupancy
+from companion.fleet import TRAIL_S, FleetState, committed, outranks
 from companion.track import stops, timed_track
 
 
@@ -296,10 +297,8 @@ def test_a_fish_that_is_not_moving_holds_all_its_cells_for_good():
     c = first_conflict(passing, p, 1.0)
     assert (c.kind, c.cell, c.other) == ("vertex", (4, 5), 3)
     # and it swaps with nobody: [4, 4] -> [4, 5] is not a step of a fish that stands still
-    from companion.fleet import _swaps
-
-    assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), p) == []
-    assert _swaps(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), dataclasses.replace(p, status="planned")) != []
+    assert first_swap(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), p) is None
+    assert first_swap(plan(1, [(4, 5), (4, 4)], [20.0, 20.0]), dataclasses.replace(p, status="planned")).cell == (4, 5)
 
 
 def conflict_by_hand(mine: Plan, other: Plan, margin_s: float, swaps_only: bool = False):
@@ -343,5 +342,5 @@ def test_first_conflict_is_the_earliest_of_every_pair_of_intervals_and_steps(min
     c = first_conflict(mine, other, margin_s)
     assert (None if c is None else (c.kind, c.cell, c.t)) == conflict_by_hand(mine, other, margin_s)
     # a swap mostly comes with a vertex conflict as early: the steps on their own
-    swap = min(_swaps(mine, other), key=lambda c: c.t, default=None)
+    swap = first_swap(mine, other)
     assert (None if swap is None else (swap.kind, swap.cell, swap.t)) == conflict_by_hand(mine, other, 0.0, True)

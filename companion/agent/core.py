@@ -38,7 +38,8 @@ from companion.agent.hazards import FLEET_CHECK_S, Hazards
 from companion.agent.memory import FishMemory, FishState
 from companion.agent.voyage import Voyage
 from companion.config import FishConfig, FleetConfig
-from companion.fleet import Conflict, FleetState, check_margin, first_conflict
+from companion.conflict import Conflict, first_conflict
+from companion.fleet import FleetState, check_margin
 from companion.mavlink import MODE_AUTO
 from companion.track import distance_to_track, nearest_index
 from companion.world import WorldView

@@ -18,7 +18,8 @@ from companion import bus
 from companion.agent import events as ev
 from companion.agent.memory import FishMemory, FishState
 from companion.config import FleetConfig
-from companion.fleet import FleetState, check_margin, first_conflict
+from companion.conflict import first_conflict
+from companion.fleet import FleetState, check_margin
 from companion.grid import Cell, centre
 from companion.world import BadScan, Change, SkippedScan, WorldView, deskew
 

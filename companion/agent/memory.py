@@ -8,6 +8,7 @@ clock or a socket.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import dataclasses
 import logging
@@ -18,6 +19,7 @@ from companion.agent import events as ev
 from companion.agent.glitch import PositionCheck
 from companion.agent.replan import ReplanScheduler
 from companion.config import FishConfig, FleetConfig
+from companion.conflict import sliced
 from companion.fleet import commit_until
 from companion.grid import Cell, Point, cells_near
 from companion.schedule import Schedule
@@ -122,16 +124,16 @@ class FishMemory:
         k = 0
         while k + 1 < len(plan.cells) and plan.cells[k] in here:
             k += 1
-        return dataclasses.replace(plan, cells=plan.cells[k:], times=plan.times[k:])
+        return sliced(plan, k)
 
     def remaining_track(self, view: ev.VehicleView) -> list[Cell]:
         track = self.route.track if self.route is not None else []
         return track[nearest_index(self.cell(view), track):] if track else []
 
     def remaining_plan(self, fleet_s: float) -> bus.Plan:
-        cells, times = self.plan.cells, self.plan.times
-        k = next((i for i in range(len(times) - 1) if times[i + 1] >= fleet_s), len(times) - 1)
-        return dataclasses.replace(self.plan, cells=cells[k:], times=times[k:])
+        """The plan from the cell the fish is in at ``fleet_s`` by its times on."""
+        times = self.plan.times
+        return sliced(self.plan, min(bisect.bisect_left(times, fleet_s, 1), len(times)) - 1)
 
     def set_state(self, view: ev.VehicleView, state: FishState, detail: str) -> list:
         self.state, self.detail = state, detail

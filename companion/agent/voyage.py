@@ -18,7 +18,8 @@ from companion import bus, compact
 from companion.agent import events as ev
 from companion.agent.memory import SLOW_REPLAN_CELLS, FishMemory, FishState, Route
 from companion.config import FleetConfig
-from companion.fleet import FleetState, check_margin, first_conflict
+from companion.conflict import first_conflict
+from companion.fleet import FleetState, check_margin
 from companion.grid import Cell, Point, cell_of, cells_near, centre, clear_line, path_length
 from companion.mavlink import MODE_AUTO
 from companion.mavlink.mission import MissionItem, waypoint_items
