@@ -15,13 +15,13 @@ import sys
 import time
 from pathlib import Path
 
-from companion.bench import crowd, fleet, moving, planner, replan, upload
+from companion.bench import crowd, fleet, moving, planner, replan, scale, upload
 from companion.bench.core import BenchOptions, Progress
 from companion.bench.report import load_average, machine_info, render_markdown, targets_table, write_report
 
 # In the order they run and report.
 BENCHMARKS = (planner.BENCHMARK, crowd.BENCHMARK, replan.BENCHMARK, upload.BENCHMARK, fleet.BENCHMARK,
-              moving.BENCHMARK)
+              moving.BENCHMARK, scale.BENCHMARK)
 BY_NAME = {b.name: b for b in BENCHMARKS}
 
 
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shoal bench", description=__doc__.splitlines()[0],
                                 epilog="shoal bench NAME --help: the options of one benchmark "
                                        f"({', '.join(b.name for b in BENCHMARKS if b.main)})")
-    p.add_argument("--quick", action="store_true", help="fewer trials, no 200 x 200 (under a minute)")
+    p.add_argument("--quick", action="store_true", help="fewer trials, no 200 x 200, one scale run of each ring")
     p.add_argument("--out", default="bench-out", help="directory for bench.md and the CSV files (default %(default)s)")
     p.add_argument("--trials", type=int, default=None, help="maps per setting (default 100, quick 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the maps and the colonies (default 0)")
