@@ -13,8 +13,9 @@ held for an instant: nothing is lost).
 `first_conflict` is the earliest of every pair of reservations of two plans in
 one cell that overlap in time, and of every step of one plan from c1 to c2
 while the other steps from c2 to c1 in an overlapping interval. It is compiled
-and releases the interpreter: every fish checks its plan against each plan it
-hears and against all of them every 2 s, 63 others with 64 fish.
+(keeping the interpreter lock for its microseconds, as `companion.rays` says):
+every fish checks its plan against each plan it hears and against all of them
+every 2 s, 63 others with 64 fish.
 """
 
 from __future__ import annotations
@@ -110,14 +111,19 @@ def _conflict(mine: Plan, other: Plan, margin_s: float, vertex: bool) -> Conflic
     return Conflict("vertex" if kind == VERTEX else "swap", (int(cells[i, 0]), int(cells[i, 1])), t, other.fish)
 
 
+def warm_up() -> None:
+    """Compile `first_conflict`'s kernel, or load it from numba's cache, now rather than at the first check."""
+    keys, times = np.zeros(2, np.int64), np.array([0.0, 1.0])
+    _earliest(keys, times, True, math.inf, 0.0, keys, times, True, math.inf, 0.0, True)
+
+
 def _until(plan: Plan) -> float:
     return math.inf if plan.until is None else plan.until
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _earliest(ka, ta, a_moving, a_until, a_margin, kb, tb, b_moving, b_until, b_margin, vertex):
-    """(kind, index along a, time) of the earliest conflict of a with b (kind `NONE`: none); compiled, as
-    every fish checks its plan against each plan it hears, and against all of them every 2 s."""
+    """(kind, index along a, time) of the earliest conflict of a with b (kind `NONE`: none)."""
     na, nb = len(ka), len(kb)
     order = np.argsort(kb, kind="mergesort")  # stable: of b's entries in one cell, the first first
     sorted_kb = kb[order]

@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from companion import bus as busmod
-from companion import compact
+from companion import compact, conflict, rays
 from companion.agent.executor import FishAgent
 from companion.busloss import Heard
 from companion.config import ConfigError, FleetConfig, load_fleet
@@ -201,6 +201,8 @@ def _serve(args) -> int:
         return 2
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: comp.stop.set())
+    rays.warm_up()  # not at the first fish's first ping
+    conflict.warm_up()
     comp.run()
     return 0
 

@@ -3,9 +3,11 @@
 A beam from an arbitrary point stops at the first cell it enters, and through a
 grid corner it enters the diagonal cell (Amanatides & Woo's voxel traversal;
 between cell centres `companion.grid.segment_cells` is the exact supercover).
-The traversal and the ping's cells (`scan_cells`) are compiled and release the
-interpreter: each fish's sonar casts 24 beams five times a second, and with 64
-fish in one companion the interpreted loops were a tenth of its interpreter's time.
+The traversal and the ping's cells (`scan_cells`) are compiled: each fish's
+sonar casts 24 beams five times a second, and with 64 fish in one companion the
+interpreted loops were a tenth of its interpreter's time. They keep the
+interpreter lock (no ``nogil``): a call takes microseconds, and a thread that let
+go of the lock would queue again for it behind the other fish's threads.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ def ray_cells(row: float, col: float, bearing_rad: float, length_cells: float):
     >>> [c for c, _ in ray_cells(0.5, 0.5, math.pi / 2, 2.0)]
     [(0, 0), (0, 1), (0, 2)]
     """
+    if not math.isfinite(length_cells):
+        raise ValueError(f"ray length {length_cells!r} is not finite")
     cap = ray_capacity(length_cells)
     rc, ts = np.empty((2, cap), np.int64), np.empty(cap)
     n = ray_walk(row, col, bearing_rad, length_cells, rc[0], rc[1], ts)
@@ -34,15 +38,14 @@ def ray_cells(row: float, col: float, bearing_rad: float, length_cells: float):
     return zip(zip(rows, cols), ts[:n].tolist())
 
 
-def ray_capacity(length_cells: float) -> int:
-    """How many cells a ray of ``length_cells`` can pass at most: one per grid line it crosses (at most
-    sqrt(2) per cell of length, and one more on each axis), and its own."""
-    if not math.isfinite(length_cells):
-        raise ValueError(f"ray length {length_cells!r} is not finite")
+@njit(cache=True)
+def ray_capacity(length_cells):
+    """How many cells a ray of ``length_cells`` (finite) can pass at most: one per grid line it crosses (at
+    most sqrt(2) per cell of length, and one more on each axis), and its own."""
     return 2 * max(math.ceil(length_cells), 0) + 3
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def ray_walk(row, col, bearing_rad, length_cells, out_r, out_c, out_t):
     """`ray_cells` into ``out_r``, ``out_c``, ``out_t`` (`ray_capacity` long at least); returns how many."""
     r, c = math.floor(row), math.floor(col)
@@ -65,7 +68,7 @@ def ray_walk(row, col, bearing_rad, length_cells, out_r, out_c, out_t):
     return n
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _ray_axis(x, d):
     """Step, distance to the first boundary and distance between boundaries along one axis."""
     if abs(d) < 1e-15:
@@ -75,7 +78,7 @@ def _ray_axis(x, d):
     return -1, (x - math.floor(x)) / -d, 1 / -d
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def scan_cells(row, col, bearings_rad, lengths, hits, chart, graze_cells, explain_radius_cells):
     """The cells on the grid one ping tells about, in the order first told, and whether each is a return.
 
@@ -92,7 +95,7 @@ def scan_cells(row, col, bearings_rad, lengths, hits, chart, graze_cells, explai
     told = np.zeros((rows, cols), np.int8)  # 0: nothing, 1: a miss, 2: a return
     cap = 3
     for length in lengths:
-        cap = max(cap, 2 * math.ceil(length + 1e-6) + 3)  # `ray_capacity`
+        cap = max(cap, ray_capacity(length + 1e-6))
     rr, rc, rt = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap)
     out_r, out_c = np.empty(cap * len(lengths) + 1, np.int64), np.empty(cap * len(lengths) + 1, np.int64)
     n = 0
@@ -139,3 +142,10 @@ def scan_cells(row, col, bearings_rad, lengths, hits, chart, graze_cells, explai
     for i in range(n):
         hit_out[i] = told[out_r[i], out_c[i]] == 2
     return out_r[:n], out_c[:n], hit_out
+
+
+def warm_up() -> None:
+    """Compile the kernels, or load them from numba's cache, now: at a fish's first ping that took 0.3 s
+    with the cache (seconds without), with the fleet under way."""
+    list(ray_cells(0.5, 0.5, 0.0, 1.0))
+    scan_cells(0.5, 0.5, np.zeros(1), np.ones(1), np.ones(1, np.bool_), np.zeros((1, 1), np.bool_), 0.3, 0.3)

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.mavlink import AUTOPILOT_COMPONENT, fish_tcp_port, mavlink
+from sitl import sonar
 from sitl.commands import handle_message
 from sitl.scenario import LinkConfig, Scenario
 from sitl.vehicle import Vehicle
@@ -241,6 +242,7 @@ class Server:
             self.summary_path = None  # nothing ran: no summary
             self.close()
             raise
+        sonar.warm_up()
         return "shoal-sitl ready fish=" + ",".join(f"{p.vehicle.id}:{p.port}" for p in self.ports)
 
     def run(self) -> None:

@@ -29,7 +29,7 @@ the obstacle cell, never in the free cell before it: a reader that marks the
 cell containing the return point (nudged by a hair along the beam for returns
 exactly on a face) marks the right cell.
 
-The traversal is `companion.grid.ray_cells` (Amanatides & Woo's voxel
+The traversal is `companion.rays.ray_walk` (Amanatides & Woo's voxel
 traversal, shared with the companion's sonar mapping): it visits exactly the
 cells the ray passes, in order, so the first blocked one gives the exact entry
 distance. Where the ray passes exactly through a grid corner (a 45-degree beam
@@ -44,9 +44,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from numba import njit
+
 from companion.grid import GridSpec
-from companion.rays import ray_cells
 from companion.mavlink import mavlink
+from companion.rays import ray_capacity, ray_walk
 from sitl.scenario import MAX_SECTORS, SonarConfig
 
 UINT16_MAX = 65535
@@ -80,20 +82,36 @@ def cast_ray(blocked: np.ndarray, row: float, col: float, bearing_rad: float, ma
     >>> round(cast_ray(g, 2.5, 1.5, math.atan2(1, 1), 10.0), 6)  # north-east: grazes the corner of (1, 3)
     2.12132
     """
-    previous = None
-    for (r, c), t in ray_cells(row, col, bearing_rad, max_cells):
+    t = _cast(blocked, row, col, bearing_rad, max_cells)
+    return None if math.isnan(t) else t
+
+
+def warm_up() -> None:
+    """Compile the sonar, or load it from numba's cache, before the clock starts: at the first ping it
+    stopped the world for 0.3 s, 3 s of sim time at speedup 10."""
+    _cast(np.zeros((1, 1), np.bool_), 0.5, 0.5, 0.0, 1.0)
+
+
+@njit(cache=True)
+def _cast(blocked, row, col, bearing_rad, max_cells):
+    """`cast_ray`, compiled (every fish pings 24 beams five times a second); NaN for nothing in range."""
+    cap = ray_capacity(max_cells)
+    rr, rc, rt = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap)
+    n = ray_walk(row, col, bearing_rad, max_cells, rr, rc, rt)
+    for k in range(n):
+        r, c = rr[k], rc[k]
         if _blocked(blocked, r, c):
-            return t
-        if previous is not None and r != previous[0] and c != previous[1]:  # through a corner
-            if _blocked(blocked, previous[0], c) or _blocked(blocked, r, previous[1]):
-                return t
-        previous = (r, c)
-    return None
+            return rt[k]
+        if k > 0 and r != rr[k - 1] and c != rc[k - 1]:  # through a corner
+            if _blocked(blocked, rr[k - 1], c) or _blocked(blocked, r, rc[k - 1]):
+                return rt[k]
+    return math.nan
 
 
-def _blocked(blocked: np.ndarray, r: int, c: int) -> bool:
+@njit(cache=True)
+def _blocked(blocked, r, c):
     """Whether a cell is blocked; off the grid is open water."""
-    return 0 <= r < blocked.shape[0] and 0 <= c < blocked.shape[1] and bool(blocked[r, c])
+    return 0 <= r < blocked.shape[0] and 0 <= c < blocked.shape[1] and blocked[r, c]
 
 
 @dataclass(frozen=True)
@@ -139,9 +157,8 @@ def scan(blocked: np.ndarray, grid: GridSpec, north_m: float, east_m: float, hea
     min_cm = round(cfg.min_m * 100)
     out = [UINT16_MAX] * MAX_SECTORS
     for i in range(geom.sectors):
-        bearing = math.radians(heading_deg + geom.bearing_deg(i))
-        t = cast_ray(blocked, row, col, bearing, cfg.range_m / grid.cell_m)
-        d_cm = max_cm + 1 if t is None else math.ceil(t * grid.cell_m * 100 - CM_SLACK)
+        t = _cast(blocked, row, col, math.radians(heading_deg + geom.bearing_deg(i)), cfg.range_m / grid.cell_m)
+        d_cm = max_cm + 1 if math.isnan(t) else math.ceil(t * grid.cell_m * 100 - CM_SLACK)
         out[i] = max(min_cm, min(d_cm, max_cm + 1))
     return out
 
