@@ -8,6 +8,7 @@ Upload (one transaction at a time, with one partner link)::
 
     IDLE --MISSION_COUNT(n>0)--> RECEIVING --item 0..n-1--> IDLE + MISSION_ACK ACCEPTED
                                      |  every REQUEST_RETRY_S without the expected item: request it again
+                                     |  another item: MISSION_ACK INVALID_SEQUENCE, still waiting
                                      |  UPLOAD_TIMEOUT_S without a valid item: MISSION_ACK OPERATION_CANCELLED
                                      |  a bad item: MISSION_ACK <error>, back to IDLE
                                      '  MISSION_ACK from the partner (it cancelled): back to IDLE
@@ -17,8 +18,9 @@ Upload (one transaction at a time, with one partner link)::
   holds half a mission.
 * Items are requested with the legacy MISSION_REQUEST (id 40), as ArduSub does,
   or MISSION_REQUEST_INT if ``request_int``; MISSION_ITEM_INT and the legacy
-  MISSION_ITEM are both accepted. An item out of order is answered by asking
-  again for the expected one.
+  MISSION_ITEM are both accepted. An item out of order (a duplicate, or one
+  from the future) is answered with MISSION_ACK INVALID_SEQUENCE and the upload
+  goes on, as in ArduPilot's MissionItemProtocol.
 * Item 0 is home: whatever the uploader sent there is replaced by the home
   position (frame 0, like ArduPilot).
 * MISSION_COUNT 0 clears the mission (home stays); so does MISSION_CLEAR_ALL.
@@ -247,8 +249,12 @@ class MissionServer:
         if msg.seq >= up.count:
             self._upload = None
             return Outcome([self._ack(link, up.sysid, up.compid, mavlink.MAV_MISSION_INVALID_SEQUENCE)])
-        if msg.seq != up.expected:  # a duplicate or an item from the future: ask for the one we need
-            return Outcome([self._request(up, now_s)])
+        if msg.seq != up.expected:
+            # a duplicate or an item from the future: ArduPilot answers INVALID_SEQUENCE and goes on
+            # waiting for the one it asked for (asking again every REQUEST_RETRY_S). Asking again at
+            # once drew one more copy of every later item from an uploader that had resent one: on a
+            # loaded companion, uploads of twice the messages
+            return Outcome([self._ack(link, up.sysid, up.compid, mavlink.MAV_MISSION_INVALID_SEQUENCE)])
         error, item = self._check(msg)
         if error != mavlink.MAV_MISSION_ACCEPTED:
             self._upload = None

@@ -88,12 +88,13 @@ def test_request_int_option_asks_with_mission_request_int():
     assert kinds(srv.handle(LINK, count(2), 0.0)) == [("MISSION_REQUEST_INT", 0, LINK)]
 
 
-def test_an_out_of_order_or_repeated_item_is_answered_by_asking_again_for_the_expected_one(srv):
+def test_an_out_of_order_or_repeated_item_is_answered_with_invalid_sequence_and_the_upload_goes_on(srv):
     srv.handle(LINK, count(3), 0.0)
     srv.handle(LINK, item_int(0), 0.0)
-    assert kinds(srv.handle(LINK, item_int(2), 0.1)) == [("MISSION_REQUEST", 1, LINK)]
-    assert kinds(srv.handle(LINK, item_int(0), 0.2)) == [("MISSION_REQUEST", 1, LINK)]
+    assert kinds(srv.handle(LINK, item_int(2), 0.1)) == [("MISSION_ACK", M.MAV_MISSION_INVALID_SEQUENCE, LINK)]
+    assert kinds(srv.handle(LINK, item_int(0), 0.2)) == [("MISSION_ACK", M.MAV_MISSION_INVALID_SEQUENCE, LINK)]
     assert srv.state is UploadState.RECEIVING
+    assert kinds(srv.handle(LINK, item_int(1), 0.3)) == [("MISSION_REQUEST", 2, LINK)]
 
 
 @pytest.mark.parametrize(
