@@ -258,6 +258,29 @@ def test_upload_invalid_sequence_ack_sends_the_next_item_once_then_waits():
     assert (up.state, up.error, up.retries) == (UploadState.SENDING_ITEMS, None, 0)
 
 
+def test_upload_a_request_crossing_an_item_sent_unasked_draws_no_second_copy():
+    up = MissionUpload(mission(3), EP)  # items 0 (home) to 3
+    up.start(0.0)
+    up.on_message(request(0), 0.0)
+    up.on_message(request(1), 0.1)
+    # request(2) is late, not lost: item 1 is resent, and the vehicle answers that copy INVALID_SEQUENCE
+    assert seqs(up.poll(0.1 + ITEM_TIMEOUT_S)) == [("MISSION_ITEM_INT", 1)]
+    assert seqs(up.on_message(request(2), 0.4)) == [("MISSION_ITEM_INT", 2)]
+    assert seqs(up.on_message(ack(mavlink.MAV_MISSION_INVALID_SEQUENCE), 0.41)) == [("MISSION_ITEM_INT", 3)]
+    # the vehicle took item 2, asked for 3 and took the unasked copy: its request crossed it
+    assert up.on_message(request(3), 0.45) == []
+    assert up.sent == {0: 1, 1: 2, 2: 1, 3: 1}
+    assert up.on_message(ack(mavlink.MAV_MISSION_ACCEPTED), 0.5) == [] and up.state is UploadState.DONE
+    # a copy sent unasked and lost is resent like any item
+    up = MissionUpload(mission(2), EP)
+    up.start(0.0)
+    up.on_message(request(0), 0.0)
+    up.poll(ITEM_TIMEOUT_S)
+    assert seqs(up.on_message(ack(mavlink.MAV_MISSION_INVALID_SEQUENCE), 0.26)) == [("MISSION_ITEM_INT", 1)]
+    assert up.on_message(request(1), 0.3) == []
+    assert seqs(up.poll(0.26 + ITEM_TIMEOUT_S)) == [("MISSION_ITEM_INT", 1)]
+
+
 def test_upload_ignores_accepted_before_the_last_item():
     up = MissionUpload(mission(2), EP)
     up.start(0.0)

@@ -102,6 +102,7 @@ class MissionUpload(Transfer):
         self.sent: Counter[int] = Counter()  # times each seq was sent
         self._highest = -1  # highest seq the vehicle has asked for
         self._current: int | None = None  # seq last asked for
+        self._unasked: int | None = None  # seq sent unasked, until the vehicle asks for it or a later one
         self._verify: MissionDownload | None = None
         self._pending_error: str | None = None
 
@@ -152,6 +153,13 @@ class MissionUpload(Transfer):
             self._highest = seq
             self._progress(now)
         self._current = seq
+        crossed, self._unasked = seq == self._unasked, None
+        if crossed:
+            # the vehicle asked for the item sent unasked while it was on its way: it was only late
+            # asking, not deaf. A second copy would reach it after the first, as an item out of
+            # sequence, and its INVALID_SEQUENCE would send the next one unasked: every later item
+            # twice. A lost copy is resent after ITEM_TIMEOUT_S like any item.
+            return []
         return self._send_item(seq, now)
 
     def _on_ack(self, result: int, now: float) -> list:
@@ -180,6 +188,7 @@ class MissionUpload(Transfer):
             log.debug("vehicle %d has item %d; sending %d unasked",
                       self.endpoints.target_system, self._current, self._current + 1)  # fmt: skip
             self._current += 1
+            self._unasked = self._current
             return self._send_item(self._current, now)
         self._resend_at = now + COUNT_TIMEOUT_S
         return []
