@@ -15,6 +15,7 @@ the bus does not read it back.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import logging.handlers
 import queue
@@ -203,6 +204,10 @@ def _serve(args) -> int:
         signal.signal(sig, lambda *_: comp.stop.set())
     rays.warm_up()  # not at the first fish's first ping
     conflict.warm_up()
+    # What is made by now (modules, compiled kernels, the config) lives as long as the process: frozen,
+    # a full collection does not scan it. In a 64-fish companion full collections scanned 100,000 such
+    # objects of 160,000 and took 120 to 300 ms, every fish's thread waiting meanwhile.
+    gc.freeze()
     comp.run()
     return 0
 
