@@ -43,7 +43,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
 from numba import njit
 
 from companion.grid import GridSpec
@@ -157,8 +156,8 @@ def scan(blocked: np.ndarray, grid: GridSpec, north_m: float, east_m: float, hea
     min_cm = round(cfg.min_m * 100)
     out = [UINT16_MAX] * MAX_SECTORS
     for i in range(geom.sectors):
-        t = _cast(blocked, row, col, math.radians(heading_deg + geom.bearing_deg(i)), cfg.range_m / grid.cell_m)
-        d_cm = max_cm + 1 if math.isnan(t) else math.ceil(t * grid.cell_m * 100 - CM_SLACK)
+        t = cast_ray(blocked, row, col, math.radians(heading_deg + geom.bearing_deg(i)), cfg.range_m / grid.cell_m)
+        d_cm = max_cm + 1 if t is None else math.ceil(t * grid.cell_m * 100 - CM_SLACK)
         out[i] = max(min_cm, min(d_cm, max_cm + 1))
     return out
 
