@@ -24,7 +24,6 @@ The rules, each with the hazard it prevents:
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterable
 
 from companion import bus
@@ -121,17 +120,17 @@ class Heard:
     """When each fish served by another process was last heard on the bus (monotonic s); thread-safe.
 
     The daemon's dispatcher notes every valid sample; each fish's agent reads a
-    copy every tick (`companion.agent.events.BusCheck`).
+    copy every tick (`companion.agent.events.BusCheck`). Without a lock: a note
+    is one store into a dict of int keys and a copy one call, each of which
+    the interpreter makes at once; a lock that 64 fish took every tick kept
+    them queuing behind each other.
     """
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
         self._at: dict[int, float] = {}
 
     def note(self, fish: int, mono_s: float) -> None:
-        with self._lock:
-            self._at[fish] = mono_s
+        self._at[fish] = mono_s
 
     def snapshot(self) -> dict[int, float]:
-        with self._lock:
-            return dict(self._at)
+        return dict(self._at)

@@ -172,12 +172,24 @@ def _log_through_a_queue(level: int) -> logging.handlers.QueueListener:
     holder wrote, or waited for the interpreter in the middle of writing."""
     out = logging.StreamHandler(sys.stdout)
     out.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-    queued = logging.handlers.QueueHandler(_RECORDS)
+    queued = _Enqueue(_RECORDS)
     queued.setFormatter(logging.Formatter("%(message)s"))  # the writer's formatter adds the rest
     logging.basicConfig(level=level, handlers=[queued])
     writer = logging.handlers.QueueListener(_RECORDS, out)
     writer.start()
     return writer
+
+
+class _Enqueue(logging.handlers.QueueHandler):
+    """A `QueueHandler` that does not take the handler's lock: putting on a `queue.SimpleQueue` is one
+    call the interpreter makes at once. Under that lock, held while the record was formatted, dozens of
+    the 64 fish's threads waited for a holder that waited for the interpreter."""
+
+    def handle(self, record: logging.LogRecord) -> bool:
+        rv = self.filter(record)
+        if rv:
+            self.emit(record)
+        return rv
 
 
 def _serve(args) -> int:

@@ -46,7 +46,9 @@ import collections
 import threading
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 
 from companion.bus import Plan
@@ -109,16 +111,41 @@ def outranks(a_priority: int, a_id: int, b_priority: int, b_id: int) -> bool:
     return (a_priority, a_id) < (b_priority, b_id)
 
 
-def _count(cover: dict[Cell, int], cell: Cell, step: int) -> None:
-    """Count the cells round ``cell`` once more (+1) or once less (-1) in ``cover`` (lock held)."""
-    n = AROUND_CELLS
-    for r in range(cell[0] - n, cell[0] + n + 1):
-        for c in range(cell[1] - n, cell[1] + n + 1):
-            left = cover.get((r, c), 0) + step
-            if left:
-                cover[(r, c)] = left
-            else:
-                del cover[(r, c)]
+class Cover:
+    """For each cell of the grid (from (0, 0); it grows as farther cells come), how many trail cells are
+    within `AROUND_CELLS` of it (`Around`).
+
+    A count grid changed one window at a time (`add`, one array operation under a lock of its own)
+    and read without a lock (`get`): every fish's pose moves it, from 64 threads, and with the counts
+    in a dict updated cell by cell under the fleet's lock, 20 to 40 of them at a time waited for
+    that lock, and each tick took a second.
+
+    >>> cover = Cover(); cover.add((0, 1), +1); cover.add((4, 4), +1); cover.add((4, 4), -1)
+    >>> cover.get((2, 3), 0), cover.get((3, 4), 0), cover.get((-1, 0), 0), cover.get((90, 0), 0)
+    (1, 0, 0, 0)
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.grid = np.zeros((0, 0), np.int32)
+
+    def add(self, cell: Cell, step: int) -> None:
+        """Count the cells round ``cell`` once more (+1) or once less (-1)."""
+        n = AROUND_CELLS
+        r1, c1 = cell[0] + n + 1, cell[1] + n + 1
+        if r1 <= 0 or c1 <= 0:
+            return  # all of it off the grid
+        with self._lock:
+            grid = self.grid
+            if r1 > grid.shape[0] or c1 > grid.shape[1]:
+                grid = np.zeros((max(r1, grid.shape[0]), max(c1, grid.shape[1])), np.int32)
+                grid[:self.grid.shape[0], :self.grid.shape[1]] = self.grid
+                self.grid = grid
+            grid[max(cell[0] - n, 0):r1, max(cell[1] - n, 0):c1] += step
+
+    def get(self, cell: Cell, default: int = 0) -> int:
+        grid, (r, c) = self.grid, cell
+        return int(grid[r, c]) if 0 <= r < grid.shape[0] and 0 <= c < grid.shape[1] else default
 
 
 class Around:
@@ -137,7 +164,7 @@ class Around:
 
     __slots__ = ("cover", "trail")
 
-    def __init__(self, cover: dict[Cell, int], trail: list[Cell]):
+    def __init__(self, cover: Cover | dict[Cell, int], trail: list[Cell]):
         self.cover, self.trail = cover, trail
 
     def __contains__(self, cell: Cell) -> bool:
@@ -160,18 +187,23 @@ class Peer:
     alive: bool = True
     lost_since: float | None = None
     held: Plan | None = None  # where it may have stopped while it is not heard (`companion.busloss.silent_hold`)
+    trail: collections.deque = field(default_factory=collections.deque)  # (entered, cell), oldest first
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)  # its writers'
 
 
 class FleetState:
     """The latest plan, pose and liveliness of every fish, shared by the local agents (thread-safe).
 
-    Writers take the lock; readers do not. Every agent reads the fleet on
-    every plan it hears and every tick, and with 64 fish in one process the
-    readers queued on the lock behind each other (a sixth of a profiled
-    64-fish run was spent waiting there). Each read is one reference read of a
-    `Peer` attribute, or a copy of ``peers``' values, which the interpreter
-    does atomically; a `Peer` is created under the lock and never removed, and
-    a write replaces a whole plan or pose, never part of one.
+    Readers take no lock. Every agent reads the fleet on every plan it hears
+    and every tick, and with 64 fish in one process the readers queued on the
+    lock behind each other (a sixth of a profiled 64-fish run was spent
+    waiting there). Each read is one reference read of a `Peer` attribute, or
+    a copy of ``peers``' values, which the interpreter does atomically; a
+    `Peer` is created under the fleet's lock and never removed, and a write
+    replaces a whole plan or pose, never part of one. Writers of one fish's
+    plan and trail take that fish's lock (`Peer.lock`): each fish is written
+    by one thread, its own or the bus's, and one lock for all of them kept
+    dozens of threads waiting.
     """
 
     def __init__(self, priorities: dict[int, int], release_after_s: float):
@@ -181,9 +213,8 @@ class FleetState:
         self.peers: dict[int, Peer] = {}
         self.stale = 0
         self._slack: dict[tuple[int, int], float] = {}  # (fish, other) -> seconds other's clock disagrees with fish's
-        self._cover: dict[Cell, int] = {}  # `Around`, round the trails
-        self._cover_now: dict[Cell, int] = {}  # `Around`, round the last cells
-        self._trails: dict[int, collections.deque[tuple[float, Cell]]] = {}  # fish -> (entered, cell), oldest first
+        self._cover = Cover()  # `Around`, round the trails
+        self._cover_now = Cover()  # `Around`, round the last cells
 
     def priority(self, fish: int) -> int:
         return self._priorities.get(fish, fish)
@@ -194,14 +225,22 @@ class FleetState:
             self.peers[fish] = Peer(fish, self.priority(fish))
         return self.peers[fish]
 
+    def _writing(self, fish: int) -> Peer:
+        """The fish's `Peer`, created under the fleet's lock only if new."""
+        peer = self.peers.get(fish)
+        if peer is None:
+            with self._lock:
+                peer = self._peer(fish)
+        return peer
+
     def _all(self) -> list[Peer]:
         """A snapshot of the peers, taken without the lock."""
         return list(self.peers.values())
 
     def update_plan(self, plan: Plan) -> bool:
         """Keep a plan if it is newer than the one held; False (and counted) for a stale seq."""
-        with self._lock:
-            peer = self._peer(plan.fish)
+        peer = self._writing(plan.fish)
+        with peer.lock:
             if peer.plan is not None and plan.seq <= peer.plan.seq:
                 if plan.seq < peer.plan.seq:
                     self.stale += 1
@@ -224,34 +263,29 @@ class FleetState:
         return None if peer is None else peer.plan
 
     def latest_pose(self, fish: int) -> dict | None:
-        with self._lock:
-            peer = self.peers.get(fish)
-            return None if peer is None else peer.pose
+        peer = self.peers.get(fish)
+        return None if peer is None else peer.pose
 
     def update_pose(self, pose: dict, now: float | None = None) -> None:
         """The fish's latest pose; ``now`` (monotonic, default the clock's) moves its trail (`Around`)."""
-        peer = self.peers.get(pose["fish"])
-        if peer is None:
-            with self._lock:
-                peer = self._peer(pose["fish"])
+        peer = self._writing(pose["fish"])
         peer.pose = pose
-        self._follow(pose["fish"], (pose["row"], pose["col"]), now if now is not None else time.monotonic())
+        self._follow(peer, (pose["row"], pose["col"]), now if now is not None else time.monotonic())
 
-    def _follow(self, fish: int, cell: Cell, now: float) -> None:
-        """Move ``fish``'s trail on to ``cell`` at ``now``; its cells left more than `TRAIL_S` ago drop off."""
-        trail = self._trails.get(fish)
-        if trail is not None and trail[-1][1] == cell and (len(trail) < 2 or trail[1][0] >= now - TRAIL_S):
-            return  # nothing to do, without the lock (every local fish, every tick)
-        with self._lock:
-            trail = self._trails.setdefault(fish, collections.deque())
+    def _follow(self, peer: Peer, cell: Cell, now: float) -> None:
+        """Move the fish's trail on to ``cell`` at ``now``; its cells left more than `TRAIL_S` ago drop off."""
+        trail = peer.trail
+        if trail and trail[-1][1] == cell and (len(trail) < 2 or trail[1][0] >= now - TRAIL_S):
+            return  # nothing to do, without a lock (every local fish, every tick)
+        with peer.lock:
             if not trail or trail[-1][1] != cell:
                 if trail:
-                    _count(self._cover_now, trail[-1][1], -1)
+                    self._cover_now.add(trail[-1][1], -1)
                 trail.append((now, cell))
-                _count(self._cover, cell, +1)
-                _count(self._cover_now, cell, +1)
+                self._cover.add(cell, +1)
+                self._cover_now.add(cell, +1)
             while len(trail) > 1 and trail[1][0] < now - TRAIL_S:
-                _count(self._cover, trail.popleft()[1], -1)
+                self._cover.add(trail.popleft()[1], -1)
 
     def set_alive(self, fish: int, alive: bool, now: float | None = None) -> None:
         with self._lock:
@@ -307,7 +341,8 @@ class FleetState:
     def around_others(self, fish: int, late: bool = False) -> Around:
         """The cells round the other fish's last cells, or (``late``: for a ping read late) round their
         trails: their sonar echoes are not obstacles (`TRAIL_S`)."""
-        trail = list(self._trails.get(fish, ()))
+        peer = self.peers.get(fish)
+        trail = list(peer.trail) if peer is not None else []
         if not late:
             return Around(self._cover_now, [c for _, c in trail[-1:]])
         return Around(self._cover, [c for _, c in trail])
