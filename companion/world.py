@@ -238,6 +238,10 @@ class WorldView:
                 grid[max(r - berth, 0):min(r + berth + 1, rows), max(c - berth, 0):min(c + berth + 1, cols)] = True
         return grid
 
+    def blocked_since(self, t: float) -> set[Cell]:
+        """The uncharted cells that became blocked after fleet time ``t`` and still are."""
+        return {cell for cell, at in self.seen_at.items() if at > t and self._blocked[cell]}
+
     def moved_in(self, cell: Cell) -> bool:
         """Whether ``cell``'s latest change was becoming blocked soon after beams saw it free (something came in)."""
         return next((appeared for _, c, _, appeared in reversed(self.changes) if c == cell), False)

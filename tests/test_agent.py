@@ -451,6 +451,70 @@ def test_a_fish_that_stopped_in_this_ones_cell_does_not_stop_it_from_swimming_ou
     assert kinds(f.run(f.handle(ev.PlanHeard, ahead))) == ["Stop", "PublishPlan", "PublishStatus"]
 
 
+def test_while_its_replan_is_under_way_a_fish_stops_for_a_fish_in_its_way_and_replans_round_it_after(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.core.mem.replan.request("off path", f.view().mono_s, delay_s=0.0)
+    f.t = 0.05
+    (route,) = f.handle(ev.ClockTick)  # planned and uploaded on a thread of their own meanwhile
+    assert isinstance(route, ev.PlanRoute) and f.core.voyage.working == "planning"
+    f.t, f.rc = 0.1, (2.5, 0.6)
+    stuck = Plan("t", 1, 7, T0, "no_path", (2, 1), (9, 4), ((2, 1),), (T0,))
+    f.fleet.update_plan(stuck)
+    done = f.run(f.handle(ev.PlanHeard, stuck))
+    assert kinds(done) == ["Stop", "PublishPlan", "PublishStatus"]  # at once, on the route it swims
+    f.t = 0.2
+    assert f.handle(ev.ClockTick) == []  # the replan asked for waits for the one under way
+    (upload,) = f.core.handle(f.outcome(route))
+    assert f.core.voyage.working == "uploading"
+    # the new route was planned without fish 1's hold and runs into it: the stopped fish does not start
+    assert f.core.handle(f.outcome(upload)) == []
+    assert f.core.voyage.working is None
+    assert f.core.mem.replan.reason == f"vertex conflict with fish 1 at [2, 1] t={T0 + 1.2:.1f}"  # the stop's, joined
+    done = f.handle(ev.ClockTick)
+    assert kinds(done) == ["PlanRoute"] and stuck in done[0].respected
+
+
+def test_a_replan_is_timed_from_when_the_fish_is_expected_to_set_off_and_published_from_when_it_does(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.core.mem.took.update(plan=0.3, upload=1.0, start=0.2)  # 1.5 s from planning to setting off
+    f.core.mem.replan.request("off path", f.view().mono_s, delay_s=0.0)
+    f.t = 0.05
+    route = next(a for a in f.run(f.handle(ev.ClockTick)) if isinstance(a, ev.PlanRoute))
+    assert route.t0 == pytest.approx(T0 + 0.05 + 1.5)
+    # it sets off at once here, 1.5 s sooner than expected: published from now, not from then
+    done = f.run(f.core.handle(f.outcome(route)))
+    plan = next(a.plan for a in done if isinstance(a, ev.PublishPlan) and a.plan.moving)
+    assert plan.times[0] == pytest.approx(T0 + 0.05, abs=0.01)
+
+
+def test_what_was_asked_about_the_route_left_is_dropped_when_the_new_one_sets_off(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    f.core.mem.replan.request("off path", f.view().mono_s, delay_s=0.0)
+    f.t = 0.05
+    (route,) = f.handle(ev.ClockTick)
+    f.core.mem.replan.request("off path by 1.2 m at [2, 0]", f.view().mono_s)  # of the route it swims
+    assert f.core.mem.replan.due is not None
+    done = f.run(f.core.handle(f.outcome(route)))
+    assert kinds(done)[:3] == ["Upload", "StartMission", "PublishPlan"]
+    assert f.core.mem.replan.due is None and f.core.voyage.working is None
+
+
+@pytest.mark.parametrize("there, stops", [((2.5, 1.4), True), ((2.85, 1.6), True), ((2.5, 0.4), False)])
+def test_a_fish_in_the_cells_of_anothers_hold_stops_only_when_it_swims_on_at_that_fish(tmp_path, there, stops):
+    f = fish_2_after_fish_1(tmp_path)
+    f.t, f.rc = 0.1, (2.5, 0.9)  # swimming east along row 2, 0.35 cells from [2, 1]
+    spec = f.cfg.grid
+    lat, lon = spec.ne_to_latlon(-there[0], there[1])
+    # fish 1 stopped in [2, 1] ahead of fish 2, on its line or beside it, or in [2, 0] behind it; its
+    # hold is read late, when fish 2 is in its cells already
+    held = Plan("t", 1, 7, T0, "holding", (int(there[0]), int(there[1])), (9, 4),
+                ((int(there[0]), int(there[1])),), (T0,))
+    f.fleet.update_pose({"fish": 1, "row": held.start[0], "col": held.start[1], "lat": lat, "lon": lon})
+    f.fleet.update_plan(held)
+    done = kinds(f.run(f.handle(ev.PlanHeard, held)))
+    assert done == (["Stop", "PublishPlan", "PublishStatus"] if stops else [])
+
+
 @pytest.mark.parametrize("took, stops", [((0.5, 1.0, 0.5), True), ((0.1, 0.1, 0.1), False)])
 def test_a_moving_fish_in_the_way_sooner_than_a_new_course_stops_this_one_first(tmp_path, took, stops):
     f = fish_2_after_fish_1(tmp_path)
@@ -680,7 +744,7 @@ def test_through_the_core_a_deferred_replan_plans_nothing(tmp_path):
         f.t = 1.0 + k
         f.rc = (0.5, 0.5 + f.t / 1.25)  # on schedule along row 0
         f.core.mem.replan.request("running late", f.view().mono_s, delay_s=0.0)
-        assert kinds(f.handle(ev.ClockTick))[:1] == ["PlanRoute"]
+        assert kinds(f.run(f.handle(ev.ClockTick)))[:1] == ["PlanRoute"]  # planned, uploaded and started
     f.t = 5.0
     f.rc = (0.5, 0.5 + f.t / 1.25)
     f.core.mem.replan.request("running late", f.view().mono_s, delay_s=0.0)

@@ -70,7 +70,8 @@ class BusWatch:
         if self.mem.state != FishState.BUS_LOST:
             return []
         self.mem.observe_until = view.fleet_s + BUS_BACK_LISTEN_S * view.clock_rate
-        self.mem.replan.request("bus back", view.mono_s, urgent_at=-math.inf, delay_s=BUS_BACK_LISTEN_S)
+        self.mem.replan.request("bus back", view.mono_s, urgent_at=-math.inf, delay_s=BUS_BACK_LISTEN_S,
+                                any_route=True)
         return [ev.PublishPlan(self.mem.plan, repeat=True)] + self.mem.set_state(
             view, FishState.HOLDING, f"bus back: replanning in {BUS_BACK_LISTEN_S:.1f} s")
 

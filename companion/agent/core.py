@@ -42,7 +42,7 @@ from companion.conflict import Conflict, first_conflict
 from companion.fleet import FleetState, check_margin
 from companion.mavlink import MODE_AUTO
 from companion.track import distance_to_track, nearest_index
-from companion.world import WorldView
+from companion.world import Change, WorldView
 
 POSE_PERIOD_S = 0.5
 PLAN_REPEAT_S = 2.0
@@ -116,6 +116,7 @@ class FishCore:
 
     def _on_heartbeat(self, e: ev.HeartbeatHeard) -> list:
         self.mem.log.info("connected: heartbeat from sysid %d", self.mem.fish.id)
+        self.voyage.working = None  # a new link: nothing under way on the one before comes back
         self.diagnostics.connected("heartbeat")
         return self.mem.set_state(e.view, FishState.WAITING_POSITION, "waiting for a valid position and home")
 
@@ -136,11 +137,19 @@ class FishCore:
         return self.hazards.on_pose_heard(e) + self.clockwatch.on_pose_heard(e)
 
     def _on_started(self, e: ev.MissionStarted) -> list:
+        """The new route set off: what was asked about the one before while it was made is moot; the new
+        one is checked against the fleet (`Voyage.on_started`) and the obstacles found meanwhile."""
         if e.auto_set:
             self.diagnostics.connected("AUTO")
         if e.error is not None:
             self.diagnostics.on_start_failed(e)
-        return self.voyage.on_started(e)
+            return self.voyage.on_started(e)
+        self.mem.replan.forget_route()
+        actions = self.voyage.on_started(e)
+        found = self.world.blocked_since(self.voyage.planned_at)
+        if found and self.mem.state == FishState.RUNNING:
+            actions += self.hazards.on_map_change(e.view, Change(blocked=found), "found while the route was made")
+        return actions
 
     def _wait_to_start(self, view: ev.VehicleView) -> list:
         self.start_by = view.mono_s + START_WAIT_S
@@ -183,7 +192,7 @@ class FishCore:
         if waiting:
             return
         self.start_by, self._through = None, {}
-        self.mem.replan.request("start", now=0.0, urgent_at=-math.inf)
+        self.mem.replan.request("start", now=0.0, urgent_at=-math.inf, any_route=True)
 
     def _coming_through(self, view: ev.VehicleView) -> Conflict | None:
         """The first conflict, within `JUMP_QUEUE_S`, of another fish's plan with where this fish waits for
@@ -216,7 +225,7 @@ class FishCore:
             return self.mem.set_state(e.view, FishState.LOST, "link lost: vehicle silent")
         if not e.view.lost and self.mem.state == FishState.LOST:
             if self._before_lost in (FishState.RUNNING, FishState.HOLDING):
-                self.mem.replan.request("link back", now=e.view.mono_s, urgent_at=-math.inf)
+                self.mem.replan.request("link back", now=e.view.mono_s, urgent_at=-math.inf, any_route=True)
             return self.mem.set_state(e.view, self._before_lost, "link back")
         if not e.view.lost and e.view.state.position is not None:
             self.mem.position_check.update(e.view.state.position, e.view.mono_s, e.view.clock_rate)
@@ -234,8 +243,10 @@ class FishCore:
             if self.mem.state == FishState.RUNNING:
                 self.hazards.check_moving(view)
         # a fish holding for the bus replans when the bus is back (`BusWatch`)
+        # one replan under way at a time: the next is taken once it has set off (or failed)
         due = self.mem.replan.take(view.mono_s, view.fleet_s) if (
-            view.fleet_s >= self.mem.observe_until and self.mem.state != FishState.BUS_LOST) else None
+            view.fleet_s >= self.mem.observe_until and self.mem.state != FishState.BUS_LOST
+            and self.voyage.working is None) else None
         if due is not None:
             self.hazards.doubt_goal(view)
             actions += self.voyage.start_replan(view, *due)
@@ -276,7 +287,9 @@ class FishCore:
         # the current item being the last one counts too
         done = (st.last_reached is not None and st.last_reached >= last) or (
             st.mission_current is not None and st.mission_current >= last)
-        if math.hypot(n - gn, e - ge) <= REACHED_RADIUS_CELLS * self.mem.spec.cell_m and done:
+        # not while a new route is under way: it would take the fish off again once it is uploaded
+        if math.hypot(n - gn, e - ge) <= REACHED_RADIUS_CELLS * self.mem.spec.cell_m and done and \
+                self.voyage.working is None:
             return self.voyage.reached(view)
         actions = self._check_schedule(view)
         off = distance_to_track(self.mem.spec.ne_to_rc(n, e), self.mem.remaining_track(view) or self.mem.route.track)

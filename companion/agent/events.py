@@ -214,7 +214,8 @@ class Stop:
 
 @dataclass(frozen=True)
 class PlanRoute:
-    """Plan from ``start`` round ``respected`` (-> `Planned`); `companion.agent.planning.plan_route`."""
+    """Plan from ``start`` round ``respected`` (-> `Planned`), leaving at fleet time ``t0`` (when the
+    fish is expected to set off); `companion.agent.planning.plan_route`."""
 
     start: Cell
     goal: Cell

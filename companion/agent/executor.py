@@ -1,10 +1,19 @@
 """The I/O edge of one fish: its `VehicleLink`, the bus and the fleet state, driving its `FishCore`.
 
 One thread per fish. Each tick it reads the link into a `VehicleView`, hands
-the core one event per phase (link, sonar, what the fleet said, the clock,
-the periodic publishing) and carries out the actions it returns; an action
-with an outcome is fed back as an event at once, so a replan, its upload and
-the mission start happen in one go, as the core decided them.
+the core one event per phase (link, what a replan under way came to, sonar,
+what the fleet said, the clock, the periodic publishing) and carries out the
+actions it returns; an action with an outcome is fed back as an event at once.
+
+Except planning and the upload (`Job`): they take from a fraction of a second
+to seconds (ten and more on a lossy link), and a fish that did nothing else
+meanwhile heard the others' plans seconds late: in a 64-fish companion most
+fish were in the middle of one most of the time, and a fish that stopped on
+another's way was run into before that one read its hold. They run on a
+thread of their own, the fish's ticks go on, and their outcome comes back to
+the core at the first tick after they end. The planner gets its inputs taken
+from the fish's world before it starts (`route_inputs`): the world changes
+meanwhile.
 """
 
 from __future__ import annotations
@@ -22,7 +31,7 @@ from companion import bus as busmod
 from companion.agent import events as ev
 from companion.agent.core import FishCore
 from companion.agent.memory import FishLog
-from companion.agent.planning import plan_route
+from companion.agent.planning import route_inputs, solve
 from companion.busloss import Heard
 from companion.config import FishConfig, FleetConfig
 from companion.fleet import FleetState
@@ -58,13 +67,14 @@ class FishAgent:
         # (kind, payload) from the dispatcher and the siblings: a deque, as 63 fish append to it, each
         # new pose twice a second, and a queue's lock at every put kept dozens of threads waiting
         self.events: collections.deque = collections.deque()
+        self._job: Job | None = None  # the planning or upload under way
         self._do = {
-            ev.Stop: self._stop, ev.PlanRoute: self._plan, ev.Upload: self._upload,
-            ev.StartMission: self._start_mission, ev.DownloadMission: self._download,
+            ev.Stop: self._stop, ev.StartMission: self._start_mission, ev.DownloadMission: self._download,
             ev.DownloadFence: self._download_fence,
             ev.PublishPlan: self._publish_plan, ev.PublishPose: self._publish_pose,
             ev.PublishObstacles: self._publish_obstacles, ev.PublishStatus: self._publish_status,
         }
+        self._start = {ev.PlanRoute: self._plan, ev.Upload: self._upload}  # each carried out as a `Job`
 
     # ---- the loop ----------------------------------------------------------
 
@@ -78,6 +88,7 @@ class FishAgent:
                 self.log.exception("agent failed; restarting it in %.0f s", AGENT_RESTART_S)
                 stop.wait(AGENT_RESTART_S)
             finally:
+                self._job = None  # its outcome, on the link closed here, is of no use to the next one
                 if self.link is not None:
                     self.link.close()
                     self.link = None
@@ -132,6 +143,10 @@ class FishAgent:
         self.carry_out(core.handle(ev.LinkCheck(self.view())))
         if core.lost:
             return  # nothing else to do: what arrives meanwhile waits in the queues
+        job = self._job
+        if job is not None and job.done():
+            self._job = None
+            self.carry_out(core.handle(job.outcome()))
         readings = _drain(self.link.obstacles, SONAR_BATCH)
         self.carry_out(core.handle(ev.SonarReadings(self.view(), tuple(readings))))
         self.carry_out(core.handle(ev.BusCheck(self.view(), self.heard.snapshot())))
@@ -146,8 +161,13 @@ class FishAgent:
         self.carry_out(core.handle(ev.PeriodicTick(self.view())))
 
     def carry_out(self, actions: list) -> None:
-        """Each action in order; the core's answer to an outcome is carried out before the next action."""
+        """Each action in order; the core's answer to an outcome is carried out before the next action.
+        Planning and the upload are started as a `Job` (the core has one under way at a time)."""
         for action in actions:
+            start = self._start.get(type(action))
+            if start is not None:
+                self._job = Job(*start(action), name=f"fish-{self.fish.id}-{type(action).__name__}")
+                continue
             outcome = self._do[type(action)](action)
             if outcome is not None:
                 self.carry_out(self.core.handle(outcome))
@@ -162,15 +182,21 @@ class FishAgent:
             return ev.Stopped(self.view(), a, str(exc), time.monotonic() - began)
         return ev.Stopped(self.view(), a, None, time.monotonic() - began)
 
-    def _plan(self, a: ev.PlanRoute) -> ev.Planned:
-        core = self.core
-        with self.pacer.planning():
-            routing = plan_route(core.world, a.start, a.goal, a.t0, a.respected, self.cfg.planner.kwargs(),
-                                 core.mem.sec_per_cell, self.cfg.companion.safety_margin_s, log=self.log)
-        return ev.Planned(self.view(), a.start, routing.result, routing.round_moving)
+    def _plan(self, a: ev.PlanRoute):
+        """The planning (its inputs taken from the world now) and its outcome, `ev.Planned`."""
+        core, kwargs = self.core, self.cfg.planner.kwargs()
+        inputs = route_inputs(core.world, a.start, a.goal, a.t0, a.respected, core.mem.sec_per_cell,
+                              self.cfg.companion.safety_margin_s, log=self.log)
 
-    def _upload(self, a: ev.Upload) -> ev.Uploaded:
-        return ev.Uploaded(self.view(), self.link.upload_mission(list(a.items)))
+        def work():
+            with self.pacer.planning():
+                return solve(inputs, kwargs, log=self.log)
+        return work, lambda routing: ev.Planned(self.view(), a.start, routing.result, routing.round_moving)
+
+    def _upload(self, a: ev.Upload):
+        """The upload and its outcome, `ev.Uploaded`."""
+        link, items = self.link, list(a.items)
+        return (lambda: link.upload_mission(items)), lambda result: ev.Uploaded(self.view(), result)
 
     def _start_mission(self, a: ev.StartMission) -> ev.MissionStarted:
         began = time.monotonic()
@@ -238,6 +264,35 @@ class FishAgent:
             self.cfg.fleet, self.fish.id, t if t is not None else time.time(), a.state, a.detail, a.replans,
             a.sonar_rejected, a.sonar_skipped, self.link.stats() if self.link is not None else {}, a.clock,
             dict(self.bus.rejected)))
+
+
+class Job:
+    """One planning or upload, on a (daemon) thread of its own: ``work()`` there; once `done`,
+    `outcome` on the fish's thread makes its event (``made(result)``, with the vehicle as it is then)
+    or raises what ``work`` raised."""
+
+    def __init__(self, work: Callable[[], object], made: Callable[[object], object], name: str):
+        self._work, self._made = work, made
+        self._result: object = None
+        self._error: BaseException | None = None
+        self._done = threading.Event()
+        threading.Thread(target=self._run, name=name, daemon=True).start()
+
+    def _run(self) -> None:
+        try:
+            self._result = self._work()
+        except BaseException as exc:  # noqa: BLE001 - raised again on the fish's thread (`outcome`)
+            self._error = exc
+        finally:
+            self._done.set()
+
+    def done(self) -> bool:
+        return self._done.is_set()
+
+    def outcome(self):
+        if self._error is not None:
+            raise self._error
+        return self._made(self._result)
 
 
 def _latest(events: list) -> tuple[list, list, list]:

@@ -89,5 +89,5 @@ class Geofence:
         if self.mem.state not in (FishState.RUNNING, FishState.HOLDING):
             return actions  # nothing planned yet: the first plan sees the fence
         actions = self.hazards.on_map_change(e.view, change, source="fence") + actions
-        self.mem.replan.request("the vehicle's fence changed", e.view.mono_s)
+        self.mem.replan.request("the vehicle's fence changed", e.view.mono_s, any_route=True)
         return actions

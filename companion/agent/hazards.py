@@ -39,6 +39,10 @@ STOP_OBSERVE_S = 1.5
 # travel, stops at once too: at speedup 2 it swims half a metre while its replan is uploaded.
 STOP_CONFLICT_CELLS = 2.0
 IN_THE_WAY_CELLS = 2  # the fish's cell and the first cells of its track ahead that count as its place
+# A fish swimming towards another that holds within this many cells of it, on a line that passes
+# closer than `COURSE_MISS_CELLS` to it, is on course to hit it (two fish closer than half a cell touch).
+CLOSING_CELLS = 1.5
+COURSE_MISS_CELLS = 0.75
 # A ping read more than this long (monotonic s) after it arrived was read late: the fish it saw may
 # have swum on since.
 LATE_PING_S = 0.5
@@ -240,6 +244,24 @@ class Hazards:
                 other, first_conflict(self.mem.plan, full, check_margin(self.mem.margin_s)) is None)
         return known[1]
 
+    def _on_course_to(self, view: ev.VehicleView, other: int) -> bool:
+        """Whether this fish swims towards fish ``other`` (its last pose), within `CLOSING_CELLS` of it, on
+        a line that passes closer than `COURSE_MISS_CELLS`: a fish that reads another's hold a moment late
+        is in its cells already, and only stopping keeps it off."""
+        pose = self.fleet.latest_pose(other)
+        p = view.state.position
+        if pose is None or p is None:
+            return False
+        spec = self.mem.spec
+        there = spec.ne_to_rc(*spec.latlon_to_ne(pose["lat"], pose["lon"]))
+        here = self.mem.position(view)
+        dr, dc = there[0] - here[0], there[1] - here[1]
+        vr, vc = -p.vn_mps, p.ve_mps  # rows count southwards
+        speed = math.hypot(vr, vc)
+        if speed < 0.05 or math.hypot(dr, dc) > CLOSING_CELLS or dr * vr + dc * vc <= 0:
+            return False
+        return abs(dr * vc - dc * vr) / speed < COURSE_MISS_CELLS
+
     def react_to(self, view: ev.VehicleView, bound: bus.Plan) -> list:
         """Replan when the plan ahead runs into ``bound`` (what of another fish's plan binds this one);
         stop first when that fish is still right on its way."""
@@ -248,9 +270,9 @@ class Hazards:
         rest = self.mem.remaining_plan(view.fleet_s)
         # a still fish's hold over the cells this one stands in is there whether it stops or not: only
         # swimming on gets it out (two fish at rest in one cell that stop for each other's holds replan,
-        # set off and stop again, a few times a second)
-        c = first_conflict(rest if bound.moving else self.mem.beyond_here(view, rest), bound,
-                           check_margin(self.mem.margin_s))
+        # set off and stop again, a few times a second); unless it swims on into that fish
+        whole = bound.moving or self._on_course_to(view, bound.fish)
+        c = first_conflict(rest if whole else self.mem.beyond_here(view, rest), bound, check_margin(self.mem.margin_s))
         if c is None:
             return []
         ahead_s = c.t - view.fleet_s

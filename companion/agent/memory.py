@@ -162,10 +162,15 @@ class FishMemory:
         return round(self.hear_s() + course, 1)
 
     def course_change_s(self, clock_rate: float) -> float:
-        """Fleet seconds from deciding to replan until the fish swims the new plan: the debounce,
-        planning, upload and start, as long as its latest took."""
+        """Fleet seconds from deciding to replan until the fish swims the new plan: the debounce, then
+        `setting_off_s`."""
+        return self.replan.debounce_s * clock_rate + self.setting_off_s(clock_rate)
+
+    def setting_off_s(self, clock_rate: float) -> float:
+        """Fleet seconds from starting to plan until the fish swims the new plan: planning, upload and
+        start, as long as its latest took."""
         t = self.took
-        return (self.replan.debounce_s + t["plan"] + t["upload"] + t["start"]) * clock_rate
+        return (t["plan"] + t["upload"] + t["start"]) * clock_rate
 
     def heard(self, plan: bus.Plan, fleet_s: float | None) -> None:
         """Another fish's plan, just heard from the bus at ``fleet_s``: how late (`hear_s`)."""

@@ -18,6 +18,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 
+import numpy as np
+
 from companion.fleet import reservations_for
 from companion.grid import Cell
 from companion.planner import PlanResult, Reservations, plan_path
@@ -37,10 +39,21 @@ class Routing:
     round_moving: bool
 
 
-def plan_route(world: WorldView, start: Cell, goal: Cell, t0: float, respected, planner_kwargs: dict,
-               sec_per_cell: float, margin_s: float, log: logging.Logger | logging.LoggerAdapter = log) -> Routing:
-    """Plan from ``start`` to ``goal`` leaving at fleet time ``t0``, round the ``respected`` plans;
-    what it sees of moving obstacles and why it cannot plan go to ``log``."""
+@dataclasses.dataclass(frozen=True)
+class RouteInputs:
+    """Everything one planning needs, taken from the fish's world at once (`route_inputs`): the
+    attempts (a grid the planner owns, and the reservations), in order, from start to goal."""
+
+    start: Cell
+    goal: Cell
+    attempts: tuple[tuple[np.ndarray, Reservations], ...]
+
+
+def route_inputs(world: WorldView, start: Cell, goal: Cell, t0: float, respected, sec_per_cell: float,
+                 margin_s: float, log: logging.Logger | logging.LoggerAdapter = log) -> RouteInputs:
+    """The attempts for a route from ``start`` to ``goal`` leaving at fleet time ``t0``, round the
+    ``respected`` plans; what it sees of moving obstacles goes to ``log``. Reads the world, so it runs
+    on the fish's own thread; `solve` may then run anywhere while the world changes."""
     fleet = reservations_for(respected, t0, sec_per_cell, margin_s, wait_s=sec_per_cell)
     obstacles = world.moving_obstacles(t0)
     for ob in obstacles:
@@ -50,15 +63,29 @@ def plan_route(world: WorldView, start: Cell, goal: Cell, t0: float, respected, 
     tight = fleet + Reservations.of(world.tight_prediction(t0, obstacles=obstacles))
     attempts = [(world.planning_grid(t0, RECENT_OBSTACLE_S, berth=1), wide),
                 (world.blocked.copy(), wide), (world.blocked.copy(), tight), (world.blocked.copy(), fleet)]
-    result = None
-    for k, (grid, res) in enumerate(attempts):
+    goal_blocked = world.blocked[goal]
+    for grid, _ in attempts:
         grid[start] = False  # the fish is here, whatever the evidence says
-        grid[goal] = world.blocked[goal]
+        grid[goal] = goal_blocked
+    return RouteInputs(start, goal, tuple(attempts))
+
+
+def solve(inputs: RouteInputs, planner_kwargs: dict, log: logging.Logger | logging.LoggerAdapter = log) -> Routing:
+    """Run the planner on each attempt in turn; the first that finds a path is the plan. Why it cannot
+    plan goes to ``log``."""
+    result = None
+    for k, (grid, res) in enumerate(inputs.attempts):
         try:
-            result = plan_path(grid, start, goal, **planner_kwargs, reservations=res if len(res) else None)
+            result = plan_path(grid, inputs.start, inputs.goal, **planner_kwargs, reservations=res if len(res) else None)
         except ValueError as exc:
             log.error("cannot plan: %s", exc)
             return Routing(None, True)
         if result.ok:
             break
-    return Routing(result, k < len(attempts) - 1)
+    return Routing(result, k < len(inputs.attempts) - 1)
+
+
+def plan_route(world: WorldView, start: Cell, goal: Cell, t0: float, respected, planner_kwargs: dict,
+               sec_per_cell: float, margin_s: float, log: logging.Logger | logging.LoggerAdapter = log) -> Routing:
+    """`route_inputs` then `solve`, in one go."""
+    return solve(route_inputs(world, start, goal, t0, respected, sec_per_cell, margin_s, log), planner_kwargs, log)

@@ -8,6 +8,12 @@ conflict's time less `IMMINENT_CONFLICT_S` for a conflict, ``inf`` for what
 can always wait. The most urgent trigger of those joined brings its urgency and
 its reason, so an obstacle is never stuck behind a deferred conflict.
 
+A request is about the route the fish swims (a conflict, an obstacle near it,
+being off it) unless it says ``any_route`` (the bus or the link back, a new
+fence, the first plan): when a new route sets off, the requests made about the
+one it replaces while it was planned are moot (`forget_route`); the new route is
+checked afresh.
+
 The rate limit counts replans over the last minute (monotonic clock): a
 replan that is not urgent waits a second while ``max_per_min`` are reached; an
 urgent one only beyond `URGENT_REPLAN_FACTOR` times that (a loop).
@@ -39,13 +45,18 @@ class ReplanScheduler:
         self.due: float | None = None  # monotonic
         self.reason = ""
         self.urgent_at = math.inf  # fleet clock
+        self.any_route = False  # a request that holds whatever the route joined (`forget_route`)
+        self.taken_any_route = False  # the same, of the replan last taken (`admit` defers it with it)
         self.recent: deque[float] = deque()  # monotonic times of the replans let through
 
-    def request(self, reason: str, now: float, urgent_at: float = math.inf, delay_s: float | None = None) -> None:
-        """Ask for a replan ``delay_s`` after ``now`` (the debounce by default; none for "start")."""
+    def request(self, reason: str, now: float, urgent_at: float = math.inf, delay_s: float | None = None,
+                any_route: bool = False) -> None:
+        """Ask for a replan ``delay_s`` after ``now`` (the debounce by default; none for "start");
+        ``any_route``: whatever route the fish swims (`forget_route` keeps it)."""
         if delay_s is None:
             delay_s = 0.0 if reason == "start" else self.debounce_s
         due = now + delay_s
+        self.any_route = self.any_route or any_route
         if self.due is None:
             self.due, self.reason, self.urgent_at = due, reason, urgent_at
             return
@@ -61,8 +72,22 @@ class ReplanScheduler:
         """The replan due at ``now`` (reason, urgent), removed from the schedule; None when none is due."""
         if self.due is None or now < self.due:
             return None
-        self.due = None
+        self.due, self.taken_any_route, self.any_route = None, self.any_route, False
         return self.reason, fleet_now >= self.urgent_at
+
+    def forget_route(self) -> None:
+        """A new route set off: drop the pending replan unless a request about any route joined it.
+
+        >>> s = ReplanScheduler(debounce_s=0.2, max_per_min=10)
+        >>> s.request("vertex conflict", now=100.0)
+        >>> s.forget_route(); s.due is None
+        True
+        >>> s.request("vertex conflict", now=100.0); s.request("bus back", now=100.1, any_route=True)
+        >>> s.forget_route(); s.due
+        100.2
+        """
+        if self.due is not None and not self.any_route:
+            self.due, self.reason, self.urgent_at = None, "", math.inf
 
     def admit(self, reason: str, urgent: bool, now: float) -> bool:
         """Whether the rate limit lets a replan through at ``now`` (counted); if not, it is asked again
@@ -71,7 +96,7 @@ class ReplanScheduler:
             self.recent.popleft()
         limit = URGENT_REPLAN_FACTOR * self.max_per_min if urgent else self.max_per_min
         if len(self.recent) >= limit:
-            self.request(reason, now + DEFER_S, urgent_at=self.urgent_at)
+            self.request(reason, now + DEFER_S, urgent_at=self.urgent_at, any_route=self.taken_any_route)
             return False
         self.recent.append(now)
         return True

@@ -7,6 +7,12 @@ start cell's centre), and the published track starts where the fish sets off,
 timed from when it does. A fish that swam on into a blocked line during the
 upload stops and plans again; one with no path holds (POSHOLD) and publishes
 the cells round where it stands, for good.
+
+Planning and the upload take from a fraction of a second to seconds, and the
+fish goes on meanwhile: it hears the fleet, reads its sonar and stops for what
+comes in its way (`companion.agent.executor` carries both out on a thread of
+their own). One replan is under way at a time (``working``); a fish that lost
+the bus meanwhile does not set off on the new route.
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ class Voyage:
     def __init__(self, cfg: FleetConfig, mem: FishMemory, world: WorldView, fleet: FleetState):
         self.cfg, self.mem, self.world, self.fleet = cfg, mem, world, fleet
         self.pending: Pending | None = None
+        self.working: str | None = None  # "planning" or "uploading" while a replan is under way
+        self.planned_at = 0.0  # fleet time the route under way was planned from (`FishCore`)
 
     def start_replan(self, view: ev.VehicleView, reason: str, urgent: bool) -> list:
         """Plan from the current cell; a non-urgent replan waits while the rate limit is reached."""
@@ -62,7 +70,12 @@ class Voyage:
         actions = self._stop_if_slow(view)
         respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.replan_commit_until(view))
         self.mem.planned_round = {str(p.fish): p.seq for p in respected}
-        return actions + [ev.PlanRoute(start, self.mem.goal, view.fleet_s, tuple(respected))]
+        self.working, self.planned_at = "planning", view.fleet_s
+        # timed from when the fish will set off (`setting_off_s`): a route timed from now was shifted by
+        # that much at the start (seconds on a loaded companion), out of the gaps between the plans it
+        # was made round, and replanned again at once
+        depart = view.fleet_s + self.mem.setting_off_s(view.clock_rate)
+        return actions + [ev.PlanRoute(start, self.mem.goal, depart, tuple(respected))]
 
     def _stop_if_slow(self, view: ev.VehicleView) -> list:
         """Stop first when the replan would take long enough to swim `SLOW_REPLAN_CELLS`; the held
@@ -74,7 +87,17 @@ class Voyage:
         return self.stop_and_hold(view, f"the last replan took {took:.1f} s ({swum:.1f} cells of swimming): "
                                         "stopping first", FishState.HOLDING)
 
+    def _given_up(self, step: str) -> bool:
+        """Whether the route under way is dropped before ``step``: the fish stopped for the bus meanwhile
+        (it replans when the bus is back)."""
+        self.working = None
+        if self.mem.state == FishState.BUS_LOST:
+            self.mem.log.info("the new route is not %s: holding for the bus", step)
+        return self.mem.state == FishState.BUS_LOST
+
     def on_planned(self, e: ev.Planned) -> list:
+        if self._given_up("uploaded"):
+            return []
         result = e.result
         if result is None:
             return self._hold(e.view, e.start, "cannot plan")
@@ -103,6 +126,7 @@ class Voyage:
         items = waypoint_items([self.mem.spec.cell_latlon(c) for c in waypoints], (home.lat, home.lon), self.mem.spec.depth_m)
         items = [items[0]] + [_with_hold(it, h) for it, h in zip(items[1:], holds)]
         self.pending = Pending(result, waypoints, via_start, tuple(items))
+        self.working = "uploading"
         return [ev.Upload(tuple(items))]
 
     def _first_leg_conflict(self, view: ev.VehicleView, result: PlanResult, origin: Point, via_start: bool = False,
@@ -127,6 +151,8 @@ class Voyage:
         return None
 
     def on_uploaded(self, e: ev.Uploaded) -> list:
+        if self._given_up("started"):
+            return []
         up, pending = e.outcome, self.pending
         self.mem.took["upload"] = up.elapsed_s
         if not up.ok:
@@ -135,7 +161,7 @@ class Voyage:
             self.mem.replan.request("upload failed", e.view.mono_s + 1.0, urgent_at=-math.inf if self.mem.stopped else math.inf)
             return []
         self.mem.log.info("uploaded %d items in %.0f ms (%d retries)", len(pending.items), up.elapsed_s * 1e3, up.retries)
-        if not self._clear_to(e.view, pending.waypoints[0]):
+        if not _clear_to(self.mem, self.world.blocked, e.view, pending.waypoints[0]):
             # the fish swam on during the upload and the new first segment is no longer clear from there,
             # or will not be from where the start finds it: starting the mission would take it through a
             # blocked cell, so it stops and plans from here (on a loaded machine at a high speedup fish
@@ -160,14 +186,6 @@ class Voyage:
                                 set_auto=st.custom_mode != MODE_AUTO or self.mem.stopped,
                                 auto_by=e.view.mono_s + self.cfg.companion.auto_timeout_s)]
 
-    def _clear_to(self, view: ev.VehicleView, waypoint: Cell) -> bool:
-        """Whether the line to ``waypoint`` is clear from where the fish is, and from where it will be when
-        a mission start as long as its latest has gone through (under load that takes most of a second)."""
-        here, pos = self.mem.position(view), view.state.position
-        ahead = self.mem.took["start"] * view.clock_rate / self.mem.spec.cell_m  # cells swum meanwhile per m/s
-        return _clear_from(self.world.blocked, here, (here[0] - pos.vn_mps * ahead, here[1] + pos.ve_mps * ahead),
-                           waypoint)
-
     def on_started(self, e: ev.MissionStarted) -> list:
         self.mem.took["start"] = e.elapsed_s
         if e.auto_set:
@@ -181,11 +199,12 @@ class Voyage:
         now = view.fleet_s
         first, last = waypoint_times(result.cells, result.times, result.waypoints, now, self.mem.sec_per_cell)
         origin = self.mem.position(view)
-        ahead = self._heading_to(view, result.waypoints, origin, pending.via_start)
+        ahead = _heading_to(view, result.waypoints, origin, pending.via_start)
         if ahead is None:
-            # the route was timed from when planning began; the fish sets off only now, after the
-            # upload (seconds of fleet time at a speedup), so publish when it will really be where
-            late = max(now - first[result.waypoints[0]], 0.0)
+            # the route was timed from when the fish was expected to set off; it sets off now, after
+            # the upload (seconds of fleet time at a speedup), sooner or later: publish when it will
+            # really be where
+            late = now - first[result.waypoints[0]]
             swum = [(p, arr + late, dep + late) for p, arr, dep in stops(result.waypoints, first, last, origin,
                                                                          pending.via_start)]
         else:
@@ -202,19 +221,8 @@ class Voyage:
             result = dataclasses.replace(result, waypoints=[cell_of(origin)] + list(result.waypoints[i:]))
         actions = self._adopt(view, result, swum, len(pending.items) - 1)
         actions += self.mem.set_state(view, FishState.RUNNING, f"plan {self.mem.seq}: {len(pending.waypoints)} waypoints")
-        self.replan_if_conflicting(view, f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:.1f} s after planning")
+        self.replan_if_conflicting(view, f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:+.1f} s off its plan")
         return actions
-
-    def _heading_to(self, view: ev.VehicleView, waypoints: list[Cell], origin: Point, via_start: bool) -> int | None:
-        """The waypoint a fish that has already passed its second one swims to (`along_route`, on the
-        segments up to the vehicle's current mission item); None for a fish that has not."""
-        current = view.state.mission_current
-        if current is None:
-            return None
-        # the vehicle swims to its current item: the fish is on a segment up to that one (which item
-        # is the first waypoint's depends on whether the mission goes through it)
-        i = along_route(waypoints, origin, upto=current - (1 if via_start else 0))
-        return None if i < 2 else i
 
     def on_stopped(self, e: ev.Stopped) -> list:
         why, observe_s = e.action.why, e.action.observe_s
@@ -335,6 +343,26 @@ class Voyage:
     def reached(self, view: ev.VehicleView) -> list:
         return self._still(view, "reached", self.mem.goal) + self.mem.set_state(
             view, FishState.REACHED, f"reached goal {list(self.mem.goal)}")
+
+
+def _heading_to(view: ev.VehicleView, waypoints: list[Cell], origin: Point, via_start: bool) -> int | None:
+    """The waypoint a fish that has already passed its second one swims to (`along_route`, on the
+    segments up to the vehicle's current mission item); None for a fish that has not."""
+    current = view.state.mission_current
+    if current is None:
+        return None
+    # the vehicle swims to its current item: the fish is on a segment up to that one (which item
+    # is the first waypoint's depends on whether the mission goes through it)
+    i = along_route(waypoints, origin, upto=current - (1 if via_start else 0))
+    return None if i < 2 else i
+
+
+def _clear_to(mem: FishMemory, blocked, view: ev.VehicleView, waypoint: Cell) -> bool:
+    """Whether the line to ``waypoint`` is clear from where the fish is, and from where it will be when
+    a mission start as long as its latest has gone through (under load that takes most of a second)."""
+    here, pos = mem.position(view), view.state.position
+    ahead = mem.took["start"] * view.clock_rate / mem.spec.cell_m  # cells swum meanwhile per m/s
+    return _clear_from(blocked, here, (here[0] - pos.vn_mps * ahead, here[1] + pos.ve_mps * ahead), waypoint)
 
 
 def _clear_from(blocked, here: Point, there: Point, waypoint: Cell) -> bool:
