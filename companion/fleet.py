@@ -241,12 +241,14 @@ class FleetState:
         """Keep a plan if it is newer than the one held; False (and counted) for a stale seq."""
         peer = self._writing(plan.fish)
         with peer.lock:
-            if peer.plan is not None and plan.seq <= peer.plan.seq:
-                if plan.seq < peer.plan.seq:
-                    self.stale += 1
-                return False
-            peer.plan = plan
-            return True
+            held = peer.plan
+            if held is None or plan.seq > held.seq:
+                peer.plan = plan
+                return True
+        if plan.seq < held.seq:
+            with self._lock:  # one count for the fleet, from every fish's thread
+                self.stale += 1
+        return False
 
     def waiting_for(self, fish: int, live_only: bool = False) -> list[int]:
         """The fleet's fish that outrank ``fish`` and have published no plan yet (in priority order);

@@ -29,13 +29,18 @@ def ray_cells(row: float, col: float, bearing_rad: float, length_cells: float):
     >>> [c for c, _ in ray_cells(0.5, 0.5, math.pi / 2, 2.0)]
     [(0, 0), (0, 1), (0, 2)]
     """
-    if not math.isfinite(length_cells):
-        raise ValueError(f"ray length {length_cells!r} is not finite")
+    check_length(length_cells)
     cap = ray_capacity(length_cells)
     rc, ts = np.empty((2, cap), np.int64), np.empty(cap)
     n = ray_walk(row, col, bearing_rad, length_cells, rc[0], rc[1], ts)
     rows, cols = rc[:, :n].tolist()
     return zip(zip(rows, cols), ts[:n].tolist())
+
+
+def check_length(length_cells: float) -> None:
+    """Raise ``ValueError`` for a ray length the kernels cannot walk (they take it as finite)."""
+    if not math.isfinite(length_cells):
+        raise ValueError(f"ray length {length_cells!r} is not finite")
 
 
 @njit(cache=True)

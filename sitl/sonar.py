@@ -47,7 +47,7 @@ from numba import njit
 
 from companion.grid import GridSpec
 from companion.mavlink import mavlink
-from companion.rays import ray_capacity, ray_walk
+from companion.rays import check_length, ray_capacity, ray_walk
 from sitl.scenario import MAX_SECTORS, SonarConfig
 
 UINT16_MAX = 65535
@@ -81,6 +81,7 @@ def cast_ray(blocked: np.ndarray, row: float, col: float, bearing_rad: float, ma
     >>> round(cast_ray(g, 2.5, 1.5, math.atan2(1, 1), 10.0), 6)  # north-east: grazes the corner of (1, 3)
     2.12132
     """
+    check_length(max_cells)
     t = _cast(blocked, row, col, bearing_rad, max_cells)
     return None if math.isnan(t) else t
 

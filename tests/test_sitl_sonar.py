@@ -108,3 +108,9 @@ def test_distances_round_up_so_the_return_point_is_inside_the_obstacle_cell():
     assert d == 251
     h = math.radians(95.0)
     assert spec.ne_to_cell(north + d / 100 * math.cos(h), east + d / 100 * math.sin(h)) == (1, 3)
+
+
+@pytest.mark.parametrize("length", [math.inf, math.nan])
+def test_a_ray_of_no_finite_length_is_refused_not_cast(length):
+    with pytest.raises(ValueError, match="not finite"):
+        cast_ray(np.zeros((3, 3), bool), 0.5, 0.5, 0.0, length)

@@ -91,9 +91,10 @@ class Voyage:
         """Whether the route under way is dropped before ``step``: the fish stopped for the bus meanwhile
         (it replans when the bus is back)."""
         self.working = None
-        if self.mem.state == FishState.BUS_LOST:
+        lost = self.mem.state == FishState.BUS_LOST
+        if lost:
             self.mem.log.info("the new route is not %s: holding for the bus", step)
-        return self.mem.state == FishState.BUS_LOST
+        return lost
 
     def on_planned(self, e: ev.Planned) -> list:
         if self._given_up("uploaded"):
