@@ -78,9 +78,7 @@ def parse_key(k: str) -> tuple[str, int, str] | None:
     return parts[1], int(parts[3]), parts[4]
 
 
-# --------------------------------------------------------------------------
-# Schemas
-# --------------------------------------------------------------------------
+# ---- Schemas -------------------------------------------------------------------
 
 
 def _need(d: dict, name: str, kinds, schema: str):
@@ -276,8 +274,8 @@ def pose_payload(fleet: str, fish: int, stamp: float, position, heading_deg: flo
     """A ``shoal.pose/1`` dict from the vehicle's GLOBAL_POSITION_INT (``position``) and the agent's state."""
     return {"schema": SCHEMA_POSE, "fleet": fleet, "fish": fish, "stamp": stamp,
             "lat": position.lat, "lon": position.lon, "depth": position.depth_m, "heading": heading_deg,
-            "row": cell[0], "col": cell[1], "state": state, "link": "lost" if lost else "ok",
-            "armed": armed, "mode": mode}
+            "vn": position.vn_mps, "ve": position.ve_mps, "row": cell[0], "col": cell[1], "state": state,
+            "link": "lost" if lost else "ok", "armed": armed, "mode": mode}
 
 
 def obstacles_payload(fleet: str, fish: int, stamp: float, blocked, cleared) -> dict:
@@ -302,10 +300,12 @@ def validate_obstacles(d: dict) -> dict:
 
 
 def validate_pose(d: dict) -> dict:
-    """Check the position fields of a ``shoal.pose/1`` dict (readers use row/col and lat/lon)."""
-    s = SCHEMA_POSE
-    for name, kinds in (("row", int), ("col", int), ("lat", (int, float)), ("lon", (int, float))):
-        _need(d, name, kinds, s)
+    """Check the position fields of a ``shoal.pose/1`` dict (readers use row/col, lat/lon, and vn/ve where
+    there: a pose without them is a fish standing still to the guard, `companion.agent.guard`)."""
+    s, number = SCHEMA_POSE, (int, float)
+    for name, kinds in (("row", int), ("col", int), ("lat", number), ("lon", number), ("vn", number), ("ve", number)):
+        if name in d or name not in ("vn", "ve"):
+            _need(d, name, kinds, s)
     if not (-90.0 <= d["lat"] <= 90.0 and -180.0 <= d["lon"] <= 180.0):
         raise PayloadError(f"{s}: lat/lon {d['lat']}/{d['lon']} off the globe")
     return d
@@ -318,9 +318,7 @@ def encode(d: dict) -> bytes:
     return json.dumps(d, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
-# --------------------------------------------------------------------------
-# Session
-# --------------------------------------------------------------------------
+# ---- Session -----------------------------------------------------------------
 
 
 def zenoh_config(mode: str = "peer", listen=(), connect=(), config_file: Path | None = None,

@@ -32,9 +32,11 @@ the cell before::
                    (bit i: first id + 1 + i); per id s (its seq - this plan's seq)
       tag:         HMAC-SHA256 under the fleet key of the fleet name, a zero
                    byte and everything before the tag, first 16 bytes
-    pose:  0x21, u stamp_ms, s lat * 1e7, s lon * 1e7, s depth cm,
+    pose:  0x22, u stamp_ms, s lat * 1e7, s lon * 1e7, s depth cm,
            u heading in 0.1 degree + 1 (0: none), s row, s col,
-           flags (bits 0-2 state, 3 link lost, 4 armed, 5 mode), [u mode]
+           s velocity north cm/s, s velocity east cm/s,
+           flags (bits 0-2 state, 3 link lost, 4 armed, 5 mode), [u mode];
+           0x21: the same without the velocity (a pose that has none)
 
 The compact plan does not carry the planner's diagnostics (``planner`` is
 empty) and the receiver computes the waypoints' positions and ``length_m``
@@ -49,20 +51,18 @@ import hmac
 import logging
 
 from companion import bus
-from companion.bus import MOVING, SCHEMA_POSE, Bus, Message, PayloadError, Plan, parse_key, validate_pose, waypoint
+from companion.bus import MOVING, SCHEMA_POSE, PayloadError, Plan, validate_pose, waypoint
 from companion.grid import Cell, GridSpec, centre, path_length
 from companion.track import Stop, timed_track
 
-PLAN_FORMAT, POSE_FORMAT = 0x11, 0x21  # the first byte of each
+PLAN_FORMAT, POSE_FORMAT = 0x11, 0x22  # the first byte of each
+POSE_FORMAT_STILL = 0x21  # a pose without its velocity
 STATUSES = ("planned", "no_path", "holding", "reached")
 POSE_STATES = ("connecting", "waiting_position", "running", "holding", "reached", "lost")
 ORIGIN_STEPS = 1024  # the origin to 1/1024 cell: 1 mm on a 1 m grid, and exact in binary floating point
 TAG_BYTES = 16
 TOPICS = {"cplan": "plan", "cpose": "pose"}  # compact topic -> the JSON topic of the same payload
 ENCODING = "application/octet-stream"
-# A new plan goes out compact once more, 2 s later, for subscribers the first put could not reach yet (a
-# session that just opened or linked); no more on a thin link: companions ask a fish that joins for its plan.
-COMPACT_REPEATS = 1
 _STOPS, _VIA_FIRST, _ROUND, _TAG, _REACT = 4, 8, 16, 32, 64
 _MAX_VARINT_BYTES = 10
 
@@ -415,7 +415,8 @@ def _read_round(r: _Reader, seq: int) -> dict[str, int]:
 def encode_pose(d: dict) -> bytes:
     """The compact form of a ``shoal.pose/1`` dict (`companion.bus.pose_payload`)."""
     w = _Writer()
-    w.buf.append(POSE_FORMAT)
+    moving = "vn" in d
+    w.buf.append(POSE_FORMAT if moving else POSE_FORMAT_STILL)
     w.u(to_ms(d["stamp"]))
     w.s(round(d["lat"] * 1e7))
     w.s(round(d["lon"] * 1e7))
@@ -423,6 +424,9 @@ def encode_pose(d: dict) -> bytes:
     w.u(0 if d["heading"] is None else round(d["heading"] * 10) % 3600 + 1)
     w.s(d["row"])
     w.s(d["col"])
+    if moving:
+        w.s(round(d["vn"] * 100))
+        w.s(round(d["ve"] * 100))
     flags = (POSE_STATES.index(d["state"]) | (8 if d["link"] == "lost" else 0) | (16 if d["armed"] else 0)
              | (32 if d["mode"] is not None else 0))
     w.buf.append(flags)
@@ -434,9 +438,11 @@ def encode_pose(d: dict) -> bytes:
 def decode_pose(data: bytes, fleet: str, fish: int) -> dict:
     """The ``shoal.pose/1`` dict of a compact pose heard on fish ``fish``'s key (validated)."""
     r = _Reader(data, f"compact pose of fish {fish}")
-    if r.byte() != POSE_FORMAT:
+    form = r.byte()
+    if form not in (POSE_FORMAT, POSE_FORMAT_STILL):
         raise CompactError(f"{r.what}: not a compact pose (format byte {data[0]:#04x})")
     stamp_ms, lat, lon, depth, heading, row, col = r.u(), r.s(), r.s(), r.s(), r.u(), r.s(), r.s()
+    velocity = (r.s() / 100.0, r.s() / 100.0) if form == POSE_FORMAT else None
     flags = r.byte()
     if flags & 7 >= len(POSE_STATES):
         raise CompactError(f"{r.what}: state {flags & 7} is not one of 0..{len(POSE_STATES) - 1}")
@@ -446,54 +452,6 @@ def decode_pose(data: bytes, fleet: str, fish: int) -> dict:
          "lon": lon / 1e7, "depth": depth / 100.0, "heading": None if heading == 0 else (heading - 1) / 10.0,
          "row": row, "col": col, "state": POSE_STATES[flags & 7], "link": "lost" if flags & 8 else "ok",
          "armed": bool(flags & 16), "mode": mode}
+    if velocity is not None:
+        d["vn"], d["ve"] = velocity
     return validate_pose(d)
-
-
-# --------------------------------------------------------------------------
-# On the bus: decoded into the messages of the JSON topics, so that every reader takes either form
-# --------------------------------------------------------------------------
-
-
-class ThinBus(Bus):
-    """A `Bus` that also reads the compact topics into the same messages (a companion hears both forms),
-    and with ``write`` (``[zenoh] plan_encoding = "compact"``) publishes plans and poses compact too,
-    beside the JSON ones that local subscribers read (see docs/interfaces.md for keeping those off a
-    thin link).
-
-    ``spec`` is the fleet's grid: a compact plan is rebuilt on it, and refused where it runs off it.
-    """
-
-    queried = ("plan", "cplan")
-
-    def __init__(self, session, fleet: str, spec: GridSpec, fleet_key: bytes | None = None, write: bool = False):
-        self.spec, self.write = spec, write
-        self.served = ("plan", "cplan") if write else ("plan",)
-        super().__init__(session, fleet, fleet_key)
-
-    def publish(self, topic: str, d: dict) -> None:
-        super().publish(topic, d)
-        if topic == "pose" and self.write:
-            self._put(d["fish"], "cpose", encode_pose(d), ENCODING)
-
-    def publish_plan(self, plan: Plan, repeat: int = 0) -> None:
-        super().publish_plan(plan, repeat)
-        if self.write and repeat <= COMPACT_REPEATS:
-            try:
-                data = encode_plan(plan, self.fleet_key)
-            except ValueError as exc:  # not quantized (not one of the companion's own): the JSON form went out
-                log.error("%s", exc)
-                return
-            self._put(plan.fish, "cplan", data, ENCODING)
-
-    def _parse(self, k: str, payload: bytes) -> Message | None:
-        parsed = parse_key(k)
-        if parsed is None or parsed[2] not in TOPICS:
-            return super()._parse(k, payload)
-        _, fish, topic = parsed  # the subscriptions and queries are on this fleet's keys only
-        try:
-            if topic == "cplan":
-                return Message("plan", fish, decode_plan(payload, self.fleet, fish, self.spec, self.fleet_key).payload())
-            return Message("pose", fish, decode_pose(payload, self.fleet, fish))
-        except PayloadError as exc:
-            self.reject(TOPICS[topic], f"{k}: {exc}")
-            return None

@@ -27,8 +27,9 @@ import time
 import numpy as np
 
 from companion import bus as busmod
-from companion import compact, conflict, rays
-from companion.agent.executor import FishAgent
+from companion import conflict, rays, thinbus
+from companion.agent import guard
+from companion.agent.executor import GUARD_PERIOD_S, FishAgent, guard_round
 from companion.busloss import Heard
 from companion.config import ConfigError, FleetConfig, load_fleet
 from companion.fleet import FleetState
@@ -37,6 +38,9 @@ from companion.planner import plan_path
 
 log = logging.getLogger("shoal.companion")
 _RECORDS: queue.SimpleQueue = queue.SimpleQueue()  # log records on their way to stdout (`_log_through_a_queue`)
+
+
+GUARD_REPORT_S = 30.0
 
 
 class Companion:
@@ -62,7 +66,7 @@ class Companion:
             self.session = zenoh.open(busmod.zenoh_config(z.mode, z.listen, z.connect, z.config_file,
                                                           wait_for_router=True))
             # every companion reads both forms; it writes the compact one where the fleet's config says
-            self.bus = compact.ThinBus(self.session, cfg.fleet, cfg.grid, z.fleet_key,
+            self.bus = thinbus.ThinBus(self.session, cfg.fleet, cfg.grid, z.fleet_key,
                                        write=z.plan_encoding == "compact")
         # the bus reader gives way to the fish's planning through it (`companion.pacing`)
         self.pacer = self.bus.pacer if self.bus is not None else Pacer()
@@ -82,6 +86,7 @@ class Companion:
             for a in self.agents:
                 self.bus.announce(a.fish.id)
             threads.append(threading.Thread(target=self._dispatch, name="bus", daemon=True))
+        threads.append(threading.Thread(target=self._guard, name="guard", daemon=True))
         for t in threads:
             t.start()
         log.info("companion ready: fleet %s, fish %s", self.cfg.fleet, sorted(self.local_ids))
@@ -93,6 +98,21 @@ class Companion:
             for t in threads:
                 t.join(5.0)
             self.close()
+
+    def _guard(self) -> None:
+        """Every fish's guard (`guard_round`), on a thread of its own: the last line between two fish must
+        not wait for either fish's thread."""
+        rounds, longest, since = 0, 0.0, time.monotonic()
+        while not self.stop.wait(GUARD_PERIOD_S):
+            began = time.monotonic()
+            try:
+                guard_round(self.agents)
+            except Exception:  # noqa: BLE001 - the guard must go on for the next round; logged
+                log.exception("guard check failed")
+            rounds, longest = rounds + 1, max(longest, time.monotonic() - began)
+            if began - since >= GUARD_REPORT_S:  # how well it keeps up on a loaded machine
+                log.info("guard: %d rounds in %.0f s, the longest %.2f s", rounds, began - since, longest)
+                rounds, longest, since = 0, 0.0, began
 
     def _dispatch(self) -> None:
         """Bus inbox -> fleet state and agents (runs on its own thread, never in a Zenoh callback)."""
@@ -216,6 +236,7 @@ def _serve(args) -> int:
         signal.signal(sig, lambda *_: comp.stop.set())
     rays.warm_up()  # not at the first fish's first ping
     conflict.warm_up()
+    guard.warm_up()
     # What is made by now (modules, compiled kernels, the config) lives as long as the process: frozen,
     # a full collection does not scan it. In a 64-fish companion full collections scanned 100,000 such
     # objects of 160,000 and took 120 to 300 ms, every fish's thread waiting meanwhile.

@@ -176,6 +176,36 @@ class Around:
         return n > 0
 
 
+class Poses:
+    """Every fish's latest position and velocity, one row per fish: lat, lon (degrees), velocity north and
+    east (m/s), and the fleet time it was taken (`companion.agent.guard` checks a fish against all the
+    others at once). Rows are written whole under a lock of its own and read as a copy without it.
+
+    >>> poses = Poses(); poses.put(3, 33.8, -118.4, 0.5, 0.0, 10.0)
+    >>> ids, rows = poses.table(); ids.tolist(), rows[0].tolist()
+    ([3], [33.8, -118.4, 0.5, 0.0, 10.0])
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._slot: dict[int, int] = {}
+        self._table = (np.zeros(0, np.int64), np.zeros((0, 5)))  # replaced whole when it grows
+
+    def put(self, fish: int, lat: float, lon: float, vn_mps: float, ve_mps: float, stamp: float) -> None:
+        with self._lock:
+            i = self._slot.get(fish)
+            if i is None:
+                ids, rows = self._table
+                i = self._slot[fish] = len(ids)
+                self._table = (np.append(ids, fish), np.vstack([rows, np.full((1, 5), np.nan)]))
+            self._table[1][i] = (lat, lon, vn_mps, ve_mps, stamp)
+
+    def table(self) -> tuple[np.ndarray, np.ndarray]:
+        """(fish ids, rows): a copy, as it was at one instant."""
+        ids, rows = self._table
+        return ids, rows.copy()
+
+
 @dataclass
 class Peer:
     """What this process knows of one fish (local or remote)."""
@@ -215,6 +245,7 @@ class FleetState:
         self._slack: dict[tuple[int, int], float] = {}  # (fish, other) -> seconds other's clock disagrees with fish's
         self._cover = Cover()  # `Around`, round the trails
         self._cover_now = Cover()  # `Around`, round the last cells
+        self.poses = Poses()
 
     def priority(self, fish: int) -> int:
         return self._priorities.get(fish, fish)
@@ -272,6 +303,10 @@ class FleetState:
         """The fish's latest pose; ``now`` (monotonic, default the clock's) moves its trail (`Around`)."""
         peer = self._writing(pose["fish"])
         peer.pose = pose
+        # a pose without a velocity (a companion that does not send one) is taken as standing still,
+        # one without a time is not used
+        self.poses.put(pose["fish"], pose["lat"], pose["lon"], pose.get("vn") or 0.0, pose.get("ve") or 0.0,
+                       pose.get("stamp", np.nan))
         self._follow(peer, (pose["row"], pose["col"]), now if now is not None else time.monotonic())
 
     def _follow(self, peer: Peer, cell: Cell, now: float) -> None:

@@ -10,7 +10,7 @@ sitl`` and ``python -m companion`` the same way, through `Launch`:
   raises `LaunchError` with the child's last lines when it does not come;
 * every child runs in its own session, and `Launch` stops them in reverse
   order of starting when the ``with`` block ends, normally or by an exception
-  (a failed start, Ctrl-C): a signal first, SIGKILL after a grace period.
+  (a failed start, Ctrl-C, SIGTERM): a signal first, SIGKILL after a grace period.
 
 Ports: `free_port` for one TCP port, `free_base` for the emulator's range
 (fish i serves MAVLink on ``base + 10 (i - 1)``, ArduPilot SITL's convention).
@@ -257,10 +257,23 @@ class Launch:
             child.stop()
 
     def __enter__(self) -> Launch:
+        # a run ended by SIGTERM (`kill`, a CI job's timeout) stops its children as Ctrl-C does: by
+        # default the signal ends the process at once, and the emulator and companions ran on
+        self._term = None
+        if threading.current_thread() is threading.main_thread():
+            self._term = signal.signal(signal.SIGTERM, _terminated)
         return self
 
     def __exit__(self, *exc) -> None:
-        self.stop()
+        try:
+            self.stop()
+        finally:
+            if self._term is not None:
+                signal.signal(signal.SIGTERM, self._term)
+
+
+def _terminated(signum, frame) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _options(*pairs: tuple[str, object]) -> list[str]:

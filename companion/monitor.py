@@ -35,7 +35,7 @@ from rich.table import Table
 from rich.text import Text
 
 from companion import bus as busmod
-from companion import compact
+from companion import thinbus
 from companion.config import ConfigError, load_fleet
 from companion.fleetview import COLUMNS, FleetView
 from companion.missionfile import export_plans
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with zenoh.open(conf) as session:
             # with the fleet's grid it also reads the compact forms (a monitor on the far side of a thin link)
-            b = compact.ThinBus(session, fleet, cfg.grid, cfg.zenoh.fleet_key) if cfg else busmod.Bus(session, fleet)
+            b = thinbus.ThinBus(session, fleet, cfg.grid, cfg.zenoh.fleet_key) if cfg else busmod.Bus(session, fleet)
             return _watch(b, cfg, args, stop, sink)
     finally:
         if sink is not None:

@@ -89,7 +89,8 @@ class Fish:
         """What the executor would feed back for an action (the planner really runs)."""
         if isinstance(action, ev.PlanRoute):
             r = plan_route(self.core.world, action.start, action.goal, action.t0, action.respected,
-                           self.cfg.planner.kwargs(), self.core.mem.sec_per_cell, self.core.mem.margin_s)
+                           self.cfg.planner.kwargs(), self.core.mem.sec_per_cell, self.core.mem.margin_s,
+                           keep_off=action.keep_off)
             return ev.Planned(self.view(), action.start, r.result, r.round_moving)
         if isinstance(action, ev.Upload):
             return ev.Uploaded(self.view(), UploadResult(True, None, 0.01, 0))
@@ -668,7 +669,7 @@ def test_an_obstacle_another_fish_reports_next_to_itself_is_merged(tmp_path):
     # left out of this fish's own sonar (they echo fish 2), but not out of fish 2's report
     f = Fish(tmp_path)
     f.set_off()
-    f.fleet.update_pose({"fish": 2, "row": 6, "col": 7})
+    f.fleet.update_pose({"fish": 2, "row": 6, "col": 7, "lat": 0.0, "lon": 0.0})
     f.run(f.handle(ev.ObstaclesHeard, {"fish": 2, "cells": [[6, 6]], "cleared": []}))
     assert f.core.world.blocked[6, 6]
 

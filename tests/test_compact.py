@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion import bus, compact
+from companion import bus, compact, thinbus
 from companion.compact import CompactError
 from companion.grid import GridSpec, centre, path_length
 from companion.planner import PlanResult
@@ -158,6 +158,16 @@ def test_a_pose_is_about_a_tenth_of_its_json():
     assert len(bus.encode(pose)) > 8 * len(data)
 
 
+def test_a_pose_with_its_velocity_keeps_it_to_the_cm_per_s():
+    pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 7, "stamp": T0 + 0.25, "lat": 33.8101234,
+            "lon": -118.3898765, "depth": 2.0, "heading": 271.4, "vn": -0.03, "ve": 0.79, "row": 12, "col": 40,
+            "state": "running", "link": "ok", "armed": True, "mode": 3}
+    data = compact.encode_pose(pose)
+    assert data[0] == compact.POSE_FORMAT
+    assert compact.decode_pose(data, "demo", 7) == pose
+    assert len(data) == 25 + 1 + 2  # velocity north -3 cm/s (1 byte), east 79 cm/s (2 bytes)
+
+
 def test_a_pose_without_heading_or_mode_and_a_lost_link():
     pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 2, "stamp": T0, "lat": -0.5, "lon": 179.9,
             "depth": 0.0, "heading": None, "row": -1, "col": 3, "state": "lost", "link": "lost",
@@ -302,8 +312,8 @@ def wait_for_route(sa, sb) -> None:
 
 def test_a_compact_writer_is_heard_in_both_forms_and_a_json_reader_in_its_own(two_sessions):
     sa, sb = two_sessions
-    writer = compact.ThinBus(sa, "demo", SPEC, KEY, write=True)
-    both = compact.ThinBus(sb, "demo", SPEC, KEY)
+    writer = thinbus.ThinBus(sa, "demo", SPEC, KEY, write=True)
+    both = thinbus.ThinBus(sb, "demo", SPEC, KEY)
     json_only = bus.Bus(sb, "demo", KEY)
     writer.announce(3)
     wait_for_route(sa, sb)  # and the way back: the token and the queryable, declared together
@@ -326,11 +336,11 @@ def test_a_compact_writer_is_heard_in_both_forms_and_a_json_reader_in_its_own(tw
 
 def test_a_bad_compact_payload_is_counted_and_the_bus_goes_on(two_sessions):
     sa, sb = two_sessions
-    reader = compact.ThinBus(sb, "demo", SPEC)
+    reader = thinbus.ThinBus(sb, "demo", SPEC)
     pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 4, "stamp": T0, "lat": 33.8, "lon": -118.39,
             "depth": 2.0, "heading": 90.0, "row": 1, "col": 2, "state": "running", "link": "ok", "armed": True,
             "mode": 3}
-    writer = compact.ThinBus(sa, "demo", SPEC, write=True)
+    writer = thinbus.ThinBus(sa, "demo", SPEC, write=True)
     wait_for_route(sa, sb)
     sa.put(bus.key("demo", 4, "cplan"), b"\x11\x00")
     sa.put(bus.key("demo", 4, "cpose"), b"\x21" + b"\xff" * 12)
@@ -344,7 +354,7 @@ def test_a_bad_compact_payload_is_counted_and_the_bus_goes_on(two_sessions):
 
 def test_a_plan_that_is_not_quantized_goes_out_as_json_only(two_sessions, caplog):
     sa, sb = two_sessions
-    writer, reader = compact.ThinBus(sa, "demo", SPEC, write=True), compact.ThinBus(sb, "demo", SPEC)
+    writer, reader = thinbus.ThinBus(sa, "demo", SPEC, write=True), thinbus.ThinBus(sb, "demo", SPEC)
     wait_for_route(sa, sb)
     plan = moving_plan([(0, 0), (0, 4)], T0)
     off = bus.Plan(**{**vars(plan), "stamp": T0 + 1e-4})
@@ -358,7 +368,7 @@ def test_a_plan_that_is_not_quantized_goes_out_as_json_only(two_sessions, caplog
 
 def test_a_plan_repeats_compact_once_and_as_json_every_time(two_sessions):
     sa, sb = two_sessions
-    writer, reader = compact.ThinBus(sa, "demo", SPEC, write=True), bus.Bus(sb, "demo")
+    writer, reader = thinbus.ThinBus(sa, "demo", SPEC, write=True), bus.Bus(sb, "demo")
     counts = {}
     raw = sb.declare_subscriber("shoal/demo/fish/3/*", lambda s: counts.update(
         {str(s.key_expr)[-5:]: counts.get(str(s.key_expr)[-5:], 0) + 1}))
@@ -375,7 +385,7 @@ def test_a_plan_repeats_compact_once_and_as_json_every_time(two_sessions):
 def test_a_bus_does_not_read_back_its_own_session_and_reads_the_others(two_sessions):
     # its companion hands what its own fish publish to their siblings itself
     sa, sb = two_sessions
-    writer, reader = compact.ThinBus(sa, "demo", SPEC, write=True), compact.ThinBus(sb, "demo", SPEC)
+    writer, reader = thinbus.ThinBus(sa, "demo", SPEC, write=True), thinbus.ThinBus(sb, "demo", SPEC)
     other = bus.Bus(sb, "demo")  # another companion's fish, on the other session
     writer.announce(3)
     wait_for_route(sa, sb)

@@ -143,8 +143,8 @@ def test_lost_fish_is_released_after_release_after_s():
 
 def test_the_cells_round_other_fish_leave_out_the_asking_fish_and_follow_the_fish_for_a_while():
     fs = FleetState({}, release_after_s=30.0)
-    fs.update_pose({"fish": 1, "row": 3, "col": 4}, now=100.0)
-    fs.update_pose({"fish": 2, "row": 5, "col": 6}, now=100.0)
+    fs.update_pose({"fish": 1, "row": 3, "col": 4, "lat": 0.0, "lon": 0.0}, now=100.0)
+    fs.update_pose({"fish": 2, "row": 5, "col": 6, "lat": 0.0, "lon": 0.0}, now=100.0)
     cells = {(r, c) for r in range(-5, 15) for c in range(-5, 15)}
 
     def square(r, c):
@@ -156,13 +156,13 @@ def test_the_cells_round_other_fish_leave_out_the_asking_fish_and_follow_the_fis
     assert around(1, False) == around(1, True) == square(5, 6)
     assert around(3, False) == square(5, 6) | square(3, 4)
     # it moved on: a ping read late may have seen it where it was; one read at once, only where it is
-    fs.update_pose({"fish": 2, "row": 10, "col": 10}, now=101.0)
-    fs.update_pose({"fish": 1, "row": 3, "col": 4}, now=101.0)
+    fs.update_pose({"fish": 2, "row": 10, "col": 10, "lat": 0.0, "lon": 0.0}, now=101.0)
+    fs.update_pose({"fish": 1, "row": 3, "col": 4, "lat": 0.0, "lon": 0.0}, now=101.0)
     assert around(1, True) == square(5, 6) | square(10, 10) and around(1, False) == square(10, 10)
     # ... until it left them TRAIL_S ago; fish 1's own trail is never left out, though fish 2 was there
-    fs.update_pose({"fish": 2, "row": 10, "col": 10}, now=101.0 + TRAIL_S + 0.1)
+    fs.update_pose({"fish": 2, "row": 10, "col": 10, "lat": 0.0, "lon": 0.0}, now=101.0 + TRAIL_S + 0.1)
     assert around(1, True) == square(10, 10)
-    fs.update_pose({"fish": 1, "row": 9, "col": 9}, now=101.0 + TRAIL_S + 0.1)
+    fs.update_pose({"fish": 1, "row": 9, "col": 9, "lat": 0.0, "lon": 0.0}, now=101.0 + TRAIL_S + 0.1)
     assert around(2, True) == square(3, 4) | square(9, 9) and around(2, False) == square(9, 9)
     assert around(1, False) == square(10, 10)
 
@@ -268,7 +268,7 @@ def test_a_fish_waits_for_the_first_plans_of_the_fish_that_outrank_it():
 
 def test_after_the_wait_a_fish_waits_only_for_the_fish_that_are_up():
     state = FleetState({1: 1, 2: 2, 3: 3}, release_after_s=30.0)
-    state.update_pose({"fish": 2, "row": 0, "col": 0})  # fish 2 is up; fish 1 never came
+    state.update_pose({"fish": 2, "row": 0, "col": 0, "lat": 0.0, "lon": 0.0})  # fish 2 is up; fish 1 never came
     assert state.waiting_for(3) == [1, 2]
     assert state.waiting_for(3, live_only=True) == [2]
     state.set_alive(2, False)

@@ -11,7 +11,7 @@ from mavfakes import HOME, UNIX_START, FakeVehicle, until
 from procs import Proc, free_port, free_port_base, python_module
 
 from companion.grid import GridSpec
-from companion.mavlink import MODE_AUTO, MODE_MANUAL, mavlink, mavutil
+from companion.mavlink import MODE_AUTO, MODE_MANUAL, MODE_POSHOLD, mavlink, mavutil
 from companion.mavlink.link import (
     LINK_LOST_S,
     STREAM_RATES_HZ,
@@ -114,6 +114,16 @@ def test_obstacle_readings_come_with_the_pose(vehicle, link):
     assert reading.fleet_time_s is not None and reading.fleet_time_s > UNIX_START
 
 
+def test_every_position_is_handed_over_on_the_reader_thread_with_the_fleet_clock(vehicle):
+    heard = []
+    with VehicleLink(vehicle.connection, sysid=vehicle.sysid, on_position=lambda p, t: heard.append((p, t))):
+        until(lambda: any(t is not None for _, t in heard), what="a position after the first SYSTEM_TIME")
+        pos, fleet_s = next((p, t) for p, t in heard if t is not None)
+        assert (pos.vn_mps, pos.ve_mps) == (0.5, 0.0)  # the fake swims north at 0.5 m/s
+        assert pos.lon == pytest.approx(HOME[1], abs=1e-7) and HOME[0] <= pos.lat < HOME[0] + 1e-3
+        assert UNIX_START < fleet_s < UNIX_START + vehicle.elapsed() + 1.0
+
+
 # --------------------------------------------------------------------------
 # Losing the link, reconnecting
 # --------------------------------------------------------------------------
@@ -205,6 +215,15 @@ def test_arm_auto_until_accepted_and_start():
             until(lambda: lk.state.armed and lk.state.custom_mode == MODE_AUTO, what="armed in AUTO")
     finally:
         fake.close()
+
+
+def test_brake_asks_for_poshold_once_and_does_not_wait(vehicle, link):
+    link.wait_heartbeat(5.0)
+    vehicle.custom_mode = MODE_AUTO
+    link.brake()  # returns at once: the guard thread must not wait for the vehicle
+    until(lambda: vehicle.custom_mode == MODE_POSHOLD, what="POSHOLD")
+    link.set_mode(MODE_AUTO)  # the ack of the brake, unread, does not answer a later command
+    assert vehicle.custom_mode == MODE_AUTO
 
 
 def test_command_rejected_names_fish_and_result(vehicle, link):

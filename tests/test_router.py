@@ -11,6 +11,7 @@ import zenoh
 from procs import Proc, free_port, free_port_base, launch, python_module
 
 from companion import bus as busmod
+from companion import thinbus
 from companion.bus import Plan
 from companion.launch import fleet_toml, scenario_toml
 
@@ -109,8 +110,8 @@ def test_a_gateway_keeps_the_json_topics_off_a_thin_link_and_passes_the_compact_
                 (busmod.waypoint(spec, (0, 0)), busmod.waypoint(spec, (0, 2))), 2.0, {}, 0, None, stops=stops)
     with router(v, "--config", str(vehicle_conf)), router(f, v, "--config", str(far_conf)), \
             client(v) as vs, client(v) as local_s, client(f) as far_s:
-        sender = compact.ThinBus(vs, "t", spec, write=True)
-        local, far = busmod.Bus(local_s, "t"), compact.ThinBus(far_s, "t", spec)
+        sender = thinbus.ThinBus(vs, "t", spec, write=True)
+        local, far = busmod.Bus(local_s, "t"), thinbus.ThinBus(far_s, "t", spec)
         heard = {"local": set(), "far": set()}
         raw = far_s.declare_subscriber("shoal/t/fish/*/*", lambda s: heard["far"].add(str(s.key_expr).split("/")[-1]))
         deadline = time.monotonic() + 20.0

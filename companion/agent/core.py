@@ -14,6 +14,7 @@ The core holds no socket, thread or clock: each event carries the vehicle as
 the link saw it and both clocks (`VehicleView`). Its parts: `Hazards` (the
 map, moving obstacles and other fish's plans), `Geofence` (the vehicle's fence
 on the chart), `Voyage` (planning, the mission, what is published),
+`Guard` (the last line: a fish about to come too close to another stops),
 `Diagnostics` (why a fish does not get going: no heartbeat, no position, AUTO
 refused), `BusWatch` (a bus that is lost, fish that are not heard),
 `ClockWatch` (the other fish's clocks), `FishMemory` (what they share). The rules live
@@ -34,6 +35,7 @@ from companion.agent.buswatch import BusWatch
 from companion.agent.clockwatch import ClockWatch
 from companion.agent.diagnose import Diagnostics
 from companion.agent.geofence import Geofence
+from companion.agent.guard import Guard
 from companion.agent.hazards import FLEET_CHECK_S, Hazards
 from companion.agent.memory import FishMemory, FishState
 from companion.agent.voyage import Voyage
@@ -75,7 +77,8 @@ class FishCore:
         self.mem = FishMemory(cfg, fish, seq)
         self.world = WorldView(cfg.grid, chart)
         self.hazards = Hazards(cfg, self.mem, self.world, fleet)
-        self.voyage = Voyage(cfg, self.mem, self.world, fleet)
+        self.guard = Guard(cfg, self.mem, fleet)
+        self.voyage = Voyage(cfg, self.mem, self.world, fleet, self.guard)
         self.geofence = Geofence(cfg, self.mem, self.world, self.hazards)
         self.diagnostics = Diagnostics(self.mem, cfg.companion.position_timeout_s, cfg.companion.auto_timeout_s)
         self.buswatch = BusWatch(cfg, self.mem, fleet, self.hazards, self.voyage)
@@ -96,6 +99,7 @@ class FishCore:
             ev.Stopped: v.on_stopped, ev.FenceDownloaded: self.geofence.on_downloaded,
             ev.ConnectWaiting: self.diagnostics.on_connect_waiting,
             ev.BusCheck: self.buswatch.on_bus_check, ev.PoseHeard: self._on_pose_heard,
+            ev.GuardTripped: self.guard.on_tripped,
         }
 
     @property
@@ -258,7 +262,7 @@ class FishCore:
         if self.mem.plan is not None and now - self.mem.last["plan"] >= PLAN_REPEAT_S:
             # the same plan again (same seq): JSON subscribers that joined, or whose link came up, since
             # it was first published have it without a query (a peer reconnects seconds after a restart);
-            # readers drop the duplicate. The compact form repeats only once (`companion.compact`)
+            # readers drop the duplicate. The compact form repeats only once (`companion.thinbus`)
             self.mem.last["plan"] = now
             self.mem.plan_repeats += 1
             actions.append(ev.PublishPlan(self.mem.plan, repeat=self.mem.plan_repeats))

@@ -183,6 +183,15 @@ class Stopped:
 
 
 @dataclass(frozen=True)
+class GuardTripped:
+    """The guard thread found the fish about to come too close to another and asked its vehicle for
+    POSHOLD (`companion.agent.guard`); ``why`` names that fish."""
+
+    view: VehicleView
+    why: str
+
+
+@dataclass(frozen=True)
 class MissionDownloaded:
     """Outcome of `DownloadMission`: the vehicle's mission, or why it could not be read."""
 
@@ -221,6 +230,7 @@ class PlanRoute:
     goal: Cell
     t0: float
     respected: tuple[Plan, ...]
+    keep_off: frozenset[Cell] = frozenset()  # cells right next to fish that stand still (`Guard.keep_off`)
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ import numpy as np
 from companion import bus as busmod
 from companion.agent import events as ev
 from companion.agent.core import FishCore
+from companion.agent.guard import closing, why_tripped
 from companion.agent.memory import FishLog
 from companion.agent.planning import route_inputs, solve
 from companion.busloss import Heard
@@ -45,6 +46,8 @@ log = logging.getLogger("shoal.companion")
 TICK_S = 0.05
 AGENT_RESTART_S = 2.0
 SONAR_BATCH = 500  # readings taken into one tick at most
+GUARD_PERIOD_S = 0.1  # the guard thread checks every fish this often (`guard_round`)
+BRAKE_AGAIN_S = 0.5
 
 
 class FishAgent:
@@ -68,6 +71,7 @@ class FishAgent:
         # new pose twice a second, and a queue's lock at every put kept dozens of threads waiting
         self.events: collections.deque = collections.deque()
         self._job: Job | None = None  # the planning or upload under way
+        self._tripped: tuple[str, float] | None = None  # (why, monotonic s) from the guard thread, for `step`
         self._do = {
             ev.Stop: self._stop, ev.StartMission: self._start_mission, ev.DownloadMission: self._download,
             ev.DownloadFence: self._download_fence,
@@ -98,7 +102,8 @@ class FishAgent:
         self.log.info("connecting to %s", self.fish.connection)
         while self.link is None and not stop.is_set():
             try:
-                self.link = VehicleLink(self.fish.connection, self.fish.id, signing_key=self.fish.signing_key)
+                self.link = VehicleLink(self.fish.connection, self.fish.id, signing_key=self.fish.signing_key,
+                                        on_position=self._position_heard)
             except LinkError as exc:
                 self.log.warning("%s; retrying", exc)
                 stop.wait(2.0)
@@ -111,6 +116,13 @@ class FishAgent:
             if stop.wait(0.1):  # a valid LOCAL_POSITION_NED may come before GLOBAL_POSITION_INT
                 return False
         return True
+
+    def _position_heard(self, pos, fleet_s: float | None) -> None:
+        """Where this fish is, into the fleet's poses at every position message (on the link's reader
+        thread): the other fish's guard must see it swim while its own thread waits seconds for a
+        mission start or a stop (`companion.agent.guard`)."""
+        if fleet_s is not None:
+            self.fleet.poses.put(self.fish.id, pos.lat, pos.lon, pos.vn_mps, pos.ve_mps, fleet_s)
 
     def _wait(self, stop: threading.Event, wait, phase: str) -> bool:
         """``wait(1.0)`` until it succeeds; after each second the core hears how long (`ev.ConnectWaiting`)."""
@@ -143,6 +155,9 @@ class FishAgent:
         self.carry_out(core.handle(ev.LinkCheck(self.view())))
         if core.lost:
             return  # nothing else to do: what arrives meanwhile waits in the queues
+        tripped, self._tripped = self._tripped, None
+        if tripped is not None:
+            self.carry_out(core.handle(ev.GuardTripped(self.view(), tripped[0])))
         job = self._job
         if job is not None and job.done():
             self._job = None
@@ -159,6 +174,22 @@ class FishAgent:
             self.carry_out(core.handle(ev.PlanHeard(self.view(), plan, fresh=True)))
         self.carry_out(core.handle(ev.ClockTick(self.view())))
         self.carry_out(core.handle(ev.PeriodicTick(self.view())))
+
+    def watched(self, now: float) -> tuple[ev.VehicleView, tuple] | None:
+        """The fish as the guard thread sees it (`guard_round`): its view and `Guard.under_way`, or None
+        when there is nothing to watch (no link, lost, not under way, a brake asked for a moment ago)."""
+        link, tripped = self.link, self._tripped
+        if link is None or link.lost or (tripped is not None and now - tripped[1] < BRAKE_AGAIN_S):
+            return None
+        view = self.view()
+        motion = self.core.guard.under_way(view)
+        return None if motion is None else (view, motion)
+
+    def brake(self, why: str, now: float) -> None:
+        """On the guard thread: ask the vehicle for POSHOLD at once; this fish's thread takes the stop in
+        at its next step (`ev.GuardTripped`: confirmed, its hold published, a replan)."""
+        self.link.brake()
+        self._tripped = (why, now)
 
     def carry_out(self, actions: list) -> None:
         """Each action in order; the core's answer to an outcome is carried out before the next action.
@@ -186,7 +217,7 @@ class FishAgent:
         """The planning (its inputs taken from the world now) and its outcome, `ev.Planned`."""
         core, kwargs = self.core, self.cfg.planner.kwargs()
         inputs = route_inputs(core.world, a.start, a.goal, a.t0, a.respected, core.mem.sec_per_cell,
-                              self.cfg.companion.safety_margin_s, log=self.log)
+                              self.cfg.companion.safety_margin_s, log=self.log, keep_off=a.keep_off)
 
         def work():
             with self.pacer.planning():
@@ -335,3 +366,23 @@ def _drain(q: queue.Queue, limit: int | None = None) -> list:
         except queue.Empty:
             break
     return out
+
+
+def guard_round(agents: list[FishAgent]) -> None:
+    """One look of the guard thread at every fish of the companion (`companion.agent.guard`), ten times a
+    second: a fish about to come too close to another is asked to stop at once. A fish's own thread may
+    wait seconds for a mission start, or for its turn on a loaded interpreter (in 64-fish runs fish swam
+    meanwhile into a fish that had stopped ahead), so this thread does not wait for it; and it checks
+    every fish in one go of array arithmetic: checked one by one, each waited for the interpreter again,
+    and a round took up to a second. Asked again after `BRAKE_AGAIN_S` while still closing: a mission
+    start sent after the brake sets the vehicle off again."""
+    now = time.monotonic()
+    watched = [(a, w) for a in agents for w in (a.watched(now),) if w is not None]
+    if not watched:
+        return
+    ids, there, w = watched[0][0].core.guard.others(watched[0][1][0])
+    found = closing(np.array([a.fish.id for a, _ in watched]), np.array([m[0] for _, (_, m) in watched]),
+                    np.array([m[1] for _, (_, m) in watched]), np.array([m[2] for _, (_, m) in watched]), ids, there, w)
+    for (a, _), hit in zip(watched, found):
+        if hit is not None:
+            a.brake(why_tripped(hit), now)

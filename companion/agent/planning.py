@@ -50,10 +50,12 @@ class RouteInputs:
 
 
 def route_inputs(world: WorldView, start: Cell, goal: Cell, t0: float, respected, sec_per_cell: float,
-                 margin_s: float, log: logging.Logger | logging.LoggerAdapter = log) -> RouteInputs:
+                 margin_s: float, log: logging.Logger | logging.LoggerAdapter = log,
+                 keep_off: frozenset[Cell] = frozenset()) -> RouteInputs:
     """The attempts for a route from ``start`` to ``goal`` leaving at fleet time ``t0``, round the
-    ``respected`` plans; what it sees of moving obstacles goes to ``log``. Reads the world, so it runs
-    on the fish's own thread; `solve` may then run anywhere while the world changes."""
+    ``respected`` plans and off the ``keep_off`` cells (every attempt); what it sees of moving
+    obstacles goes to ``log``. Reads the world, so it runs on the fish's own thread; `solve` may then
+    run anywhere while the world changes."""
     fleet = reservations_for(respected, t0, sec_per_cell, margin_s, wait_s=sec_per_cell)
     obstacles = world.moving_obstacles(t0)
     for ob in obstacles:
@@ -64,7 +66,10 @@ def route_inputs(world: WorldView, start: Cell, goal: Cell, t0: float, respected
     attempts = [(world.planning_grid(t0, RECENT_OBSTACLE_S, berth=1), wide),
                 (world.blocked.copy(), wide), (world.blocked.copy(), tight), (world.blocked.copy(), fleet)]
     goal_blocked = world.blocked[goal]
+    off = tuple(zip(*[c for c in keep_off if world.spec.contains(c)])) if keep_off else ()
     for grid, _ in attempts:
+        if off:
+            grid[off] = True
         grid[start] = False  # the fish is here, whatever the evidence says
         grid[goal] = goal_blocked
     return RouteInputs(start, goal, tuple(attempts))
@@ -86,6 +91,8 @@ def solve(inputs: RouteInputs, planner_kwargs: dict, log: logging.Logger | loggi
 
 
 def plan_route(world: WorldView, start: Cell, goal: Cell, t0: float, respected, planner_kwargs: dict,
-               sec_per_cell: float, margin_s: float, log: logging.Logger | logging.LoggerAdapter = log) -> Routing:
+               sec_per_cell: float, margin_s: float, log: logging.Logger | logging.LoggerAdapter = log,
+               keep_off: frozenset[Cell] = frozenset()) -> Routing:
     """`route_inputs` then `solve`, in one go."""
-    return solve(route_inputs(world, start, goal, t0, respected, sec_per_cell, margin_s, log), planner_kwargs, log)
+    return solve(route_inputs(world, start, goal, t0, respected, sec_per_cell, margin_s, log, keep_off),
+                 planner_kwargs, log)

@@ -22,6 +22,7 @@ import math
 
 from companion import bus, compact
 from companion.agent import events as ev
+from companion.agent.guard import Guard
 from companion.agent.memory import SLOW_REPLAN_CELLS, FishMemory, FishState, Route
 from companion.config import FleetConfig
 from companion.conflict import first_conflict
@@ -49,8 +50,8 @@ class Pending:
 class Voyage:
     """One fish's planning and mission steps (see the module docstring)."""
 
-    def __init__(self, cfg: FleetConfig, mem: FishMemory, world: WorldView, fleet: FleetState):
-        self.cfg, self.mem, self.world, self.fleet = cfg, mem, world, fleet
+    def __init__(self, cfg: FleetConfig, mem: FishMemory, world: WorldView, fleet: FleetState, guard: Guard):
+        self.cfg, self.mem, self.world, self.fleet, self.guard = cfg, mem, world, fleet, guard
         self.pending: Pending | None = None
         self.working: str | None = None  # "planning" or "uploading" while a replan is under way
         self.planned_at = 0.0  # fleet time the route under way was planned from (`FishCore`)
@@ -75,7 +76,7 @@ class Voyage:
         # that much at the start (seconds on a loaded companion), out of the gaps between the plans it
         # was made round, and replanned again at once
         depart = view.fleet_s + self.mem.setting_off_s(view.clock_rate)
-        return actions + [ev.PlanRoute(start, self.mem.goal, depart, tuple(respected))]
+        return actions + [ev.PlanRoute(start, self.mem.goal, depart, tuple(respected), self.guard.keep_off(view))]
 
     def _stop_if_slow(self, view: ev.VehicleView) -> list:
         """Stop first when the replan would take long enough to swim `SLOW_REPLAN_CELLS`; the held
@@ -138,8 +139,10 @@ class Voyage:
         that came since it planned."""
         first, last = waypoint_times(result.cells, result.times, result.waypoints, view.fleet_s, self.mem.sec_per_cell)
         cells, times = timed_track(stops(result.waypoints, first, last, origin, via_start))
-        mine = bus.Plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, bus.MOVING, cells[0], self.mem.goal,
-                        tuple(cells), tuple(times))
+        # a conflict in the cells the fish stands in is there whether it starts or not (the other fish
+        # plans round its hold): counting it would only make it replan into the same one again
+        mine = self.mem.beyond_here(view, bus.Plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, bus.MOVING,
+                                                   cells[0], self.mem.goal, tuple(cells), tuple(times)))
         arrive = first[result.waypoints[1]]
         respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.commit_until(view.fleet_s))
         known = self.mem.planned_round or {}
@@ -171,9 +174,7 @@ class Voyage:
             return [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
         c = self._first_leg_conflict(e.view, pending.result, self.mem.position(e.view), pending.via_start,
                                      new_only=not self.mem.stopped)
-        # a conflict in the cells the fish stands in is there whether it starts or not (the other fish
-        # plans round its hold): not starting would only make it replan into the same one again
-        if c is not None and c.cell not in self.mem.cells_here(e.view):
+        if c is not None:
             # the fleet changed during a slow upload (a fish stopped on the new way, a new plan crosses
             # it): starting would take this fish into it before the next check could stop it. A stopped
             # fish waits anyway, and checks every plan. A moving one set off late only shifts its times
@@ -182,6 +183,8 @@ class Voyage:
             self.mem.replan.request(f"after the upload, the first leg runs into {c}", e.view.mono_s,
                                     urgent_at=-math.inf, delay_s=0.0)
             return [] if self.mem.stopped else [ev.Stop(f"after the upload, the first leg runs into {c}", 0.0)]
+        if (held := self.guard.hold_start(e.view, centre(pending.waypoints[0]))) is not None:
+            return held  # a fish next to its first leg (`Guard`)
         st = e.view.state
         return [ev.StartMission(arm=self.cfg.companion.arm and not st.armed,
                                 set_auto=st.custom_mode != MODE_AUTO or self.mem.stopped,

@@ -123,6 +123,12 @@ class CommandClient:
             f"{self.name}: no COMMAND_ACK for {command_name(command)} after {retries + 1} attempts of {timeout_s} s"
         )
 
+    def send_once(self, command: int, params: Sequence[float] = ()) -> None:
+        """Send COMMAND_LONG once and wait for nothing (its COMMAND_ACK goes unread, or to a caller waiting
+        for the same command, which it answers as well)."""
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self._conn.send(command_long_msg(self.endpoints.target_system, command, 0, p))
+
     def on_ack(self, msg, now: float) -> None:
         """Handle a COMMAND_ACK (reader thread): hand it to the command waiting for it, if any."""
         waiting = self._ack_inbox

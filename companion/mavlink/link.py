@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import queue
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
-from companion.mavlink import AUTOPILOT_COMPONENT, COMPANION_COMPONENT, mavlink
+from companion.mavlink import AUTOPILOT_COMPONENT, COMPANION_COMPONENT, MODE_POSHOLD, mavlink
 from companion.mavlink.commands import (  # noqa: F401 - COMMAND_*, MODE_RETRY_S and the names are re-exported
     COMMAND_RETRIES,
     COMMAND_TIMEOUT_S,
@@ -105,6 +105,9 @@ class VehicleLink:
         A 32-byte MAVLink 2 signing key, or None for no signing.
     connect_retries
         Connection attempts when opening (pymavlink's ``retries``); reconnections try once per turn.
+    on_position
+        Called on the reader thread with each new position and the fleet clock then (None before the
+        first SYSTEM_TIME): for what must not wait for the caller's next look at `state`.
 
     Raises
     ------
@@ -125,6 +128,7 @@ class VehicleLink:
         signing_key: bytes | None = None,
         baud: int = 115200,
         connect_retries: int = 3,
+        on_position: Callable[[GlobalPosition, float | None], None] | None = None,
     ) -> None:
         self.connection = connection
         self.sysid = sysid
@@ -136,7 +140,8 @@ class VehicleLink:
             retries=connect_retries, signing_key=signing_key,
         )  # fmt: skip
         requests = ConnectRequests(sysid)
-        self._telemetry = Telemetry(sysid, self.name, self.counters, self._conn.closing, requests.home_arrived)
+        self._telemetry = Telemetry(sysid, self.name, self.counters, self._conn.closing, requests.home_arrived,
+                                    on_position)
         self._commands = CommandClient(self.name, self.endpoints, self._conn, self._telemetry)
         self._missions = MissionClient(self.name, self.endpoints, self._conn)
         handlers = {
@@ -244,6 +249,11 @@ class VehicleLink:
     def set_mode(self, custom_mode: int) -> None:
         """Set an ArduSub mode; raise `CommandRejected` unless accepted (`CommandClient.set_mode`)."""
         self._commands.set_mode(custom_mode)
+
+    def brake(self) -> None:
+        """Ask for POSHOLD once (MAV_CMD_DO_SET_MODE) and return at once: for a caller that must not wait
+        for the answer, nor for a command another thread is waiting on (its `set_mode` confirms)."""
+        self._commands.send_once(mavlink.MAV_CMD_DO_SET_MODE, [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_POSHOLD])
 
     def set_mode_until_accepted(self, custom_mode: int, timeout_s: float) -> int:
         """Ask for a mode until accepted; the attempts made (`CommandClient.set_mode_until_accepted`)."""

@@ -68,9 +68,10 @@ class Telemetry:
 
     def __init__(
         self, sysid: int, name: str, counters: LinkCounters, closing: threading.Event,
-        home_arrived: Callable[[], None],
+        home_arrived: Callable[[], None], on_position: Callable[[GlobalPosition, float | None], None] | None = None,
     ) -> None:  # fmt: skip
         self.name = name
+        self._on_position = on_position  # (the position, the fleet clock then), on the reader thread
         self.counters = counters
         self.clock = FleetClock()
         self.obstacles: queue.Queue[ObstacleReading] = queue.Queue(maxsize=OBSTACLE_QUEUE_SIZE)
@@ -147,6 +148,8 @@ class Telemetry:
         pos = GlobalPosition.from_msg(msg, now)
         heading = self._state.heading_deg if self._state.heading_deg is not None else pos.heading_deg
         self.update(position=pos, heading_deg=heading)
+        if self._on_position is not None:
+            self._on_position(pos, self.clock.now(now))
 
     def _on_local_position(self, msg, now: float) -> None:
         if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
