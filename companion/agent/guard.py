@@ -5,20 +5,25 @@ companion serving 64 fish on two cores that does not always hold: two fish
 that replan at the same moment each set off round the other's plan before, and
 one hears the other's new plan too late to stop short of it; a fish that swims
 out of a cell it shares with another (it may: it cannot get out otherwise)
-passes within half a cell of it. So at every tick a running fish predicts its
-closest approach to every fish near it from where both are and how they swim,
-straight on (the other's pose moved on from when it was taken), over the time
-its stop takes and `GUARD_MARGIN_S` more (the horizon H):
+passes within half a cell of it. So ten times a second the companion's guard
+thread (`companion.agent.executor.guard_round`; not the fish's own thread, which
+may wait seconds for a mission start or its turn on a loaded interpreter)
+predicts, for every vehicle swimming a mission, its closest approach to every
+fish near it from where both are and how they swim, straight on (the other's
+pose moved on from when it was taken), over the time its stop takes and
+`GUARD_MARGIN_S` more (the horizon H):
 
     d(t)  = d0 + w t            d0: from this fish to the other, w = v_other - v_own
     t*    = clamp(-(d0 . w) / |w|^2, 0, H)
     d_min = |d(t*)|
 
-When d_min < `GUARD_CELLS` and they close (d0 . w < 0), it stops (POSHOLD),
+When d_min < `GUARD_CELLS` and they close (d0 . w < 0), the vehicle is asked
+for POSHOLD at once, and the fish's core then stops it (`Guard.on_tripped`),
 publishes its hold and replans round the other; a fish moving away, or
-standing still, does not. Two fish closer than half a cell touch. Before a new
-route sets off, its first leg is checked the same way with the fish swimming
-it at its cruise speed: it does not start into a fish next to it.
+standing still, does not stop. Two fish closer than half a cell touch. Before a
+new route sets off, its first leg is checked the same way with the fish
+swimming it at its cruise speed (`Guard.hold_start`), and routes are planned
+off the cells right next to a fish standing still (`Guard.keep_off`).
 """
 
 from __future__ import annotations
