@@ -103,13 +103,14 @@ class Companion:
         """Every fish's guard (`guard_round`), on a thread of its own: the last line between two fish must
         not wait for either fish's thread."""
         rounds, longest, since = 0, 0.0, time.monotonic()
+        last = since
         while not self.stop.wait(GUARD_PERIOD_S):
             began = time.monotonic()
             try:
-                guard_round(self.agents)
+                guard_round(self.agents, between_s=began - last)
             except Exception:  # noqa: BLE001 - the guard must go on for the next round; logged
                 log.exception("guard check failed")
-            rounds, longest = rounds + 1, max(longest, time.monotonic() - began)
+            rounds, longest, last = rounds + 1, max(longest, time.monotonic() - began), began
             if began - since >= GUARD_REPORT_S:  # how well it keeps up on a loaded machine
                 log.info("guard: %d rounds in %.0f s, the longest %.2f s", rounds, began - since, longest)
                 rounds, longest, since = 0, 0.0, began

@@ -15,6 +15,7 @@ import pytest
 from test_agent import T0, Fish, fish_2_after_fish_1, kinds
 
 from companion.agent import events as ev
+from companion.agent.executor import guard_round
 from companion.agent.guard import closing
 from companion.agent.core import FishState
 from companion.bus import Plan
@@ -142,13 +143,42 @@ def test_a_route_is_planned_off_the_cells_right_next_to_a_fish_standing_still(tm
     assert (2, 2) in track and (2, 3) not in track and (3, 3) not in track
 
 
-def test_the_guard_watches_the_vehicle_swimming_a_mission_whatever_the_fish_state_says(tmp_path):
+def test_the_guard_watches_the_vehicle_that_swims_whatever_the_fish_state_or_its_mode_say(tmp_path):
     f = running_fish_2(tmp_path)
     put_pose(f, 1, (2.5, 3.0), 0.0, -0.8)
     f.run(f.handle(ev.GuardTripped, f.core.guard.tripped(f.view())))
     assert f.core.state == FishState.HOLDING and f.core.mem.stopped
-    # a mission start is on its way: the vehicle swims in AUTO before the acknowledgement comes
+    # a mission start is on its way: the vehicle swims before the acknowledgement comes
     f.mode = MODE_AUTO
     assert f.core.guard.tripped(f.view()) == "fish 1 0.00 cells off in 0.9 s"
-    f.mode = MODE_POSHOLD  # braking: nothing more to ask for
+    f.mode = MODE_POSHOLD  # the mode as the last HEARTBEAT said it, a second old: still swimming
+    assert f.core.guard.tripped(f.view()) == "fish 1 0.00 cells off in 0.9 s"
+    f.velocity_ne = (0.0, 0.0)
     assert f.core.guard.tripped(f.view()) is None
+
+
+class _Watched:
+    """What `guard_round` reads of an agent, and the brakes it asks for."""
+
+    def __init__(self, fish, here, v, everyone):
+        self.fish = type("F", (), {"id": fish})()
+        self.view = type("V", (), {"clock_rate": 1.0})()
+        self.motion, self.braked = (here, np.array(v), 1.0), []
+        self.core = type("C", (), {"guard": type("G", (), {"others": staticmethod(lambda view: everyone)})()})()
+
+    def watched(self, now):
+        return self.view, self.motion
+
+    def brake(self, why, now):
+        self.braked.append(why)
+
+
+def test_a_guard_round_that_comes_late_looks_as_much_farther_ahead():
+    # two fish head-on 3 cells apart, closing 1.6 cells/s; each looks 1 s ahead, plus the time since the
+    # round before: 0.1 s, 1.86 cells apart at the end; 1 s, they meet within it
+    everyone = (np.array([1, 2]), np.array([[0.0, 0.0], [0.0, 3.0]]), np.array([[0.0, 0.8], [0.0, -0.8]]))
+    for between_s, braked in ((0.1, []), (1.0, ["fish 2 0.00 cells off in 1.9 s"])):
+        one = _Watched(1, (0.0, 0.0), (0.0, 0.8), everyone)
+        two = _Watched(2, (0.0, 3.0), (0.0, -0.8), everyone)
+        guard_round([one, two], between_s=between_s)
+        assert one.braked == braked and len(two.braked) == len(braked)

@@ -48,6 +48,7 @@ AGENT_RESTART_S = 2.0
 SONAR_BATCH = 500  # readings taken into one tick at most
 GUARD_PERIOD_S = 0.1  # the guard thread checks every fish this often (`guard_round`)
 BRAKE_AGAIN_S = 0.5
+GUARD_LATE_MAX_S = 2.0
 
 
 class FishAgent:
@@ -368,21 +369,27 @@ def _drain(q: queue.Queue, limit: int | None = None) -> list:
     return out
 
 
-def guard_round(agents: list[FishAgent]) -> None:
+def guard_round(agents: list[FishAgent], between_s: float = GUARD_PERIOD_S) -> None:
     """One look of the guard thread at every fish of the companion (`companion.agent.guard`), ten times a
     second: a fish about to come too close to another is asked to stop at once. A fish's own thread may
     wait seconds for a mission start, or for its turn on a loaded interpreter (in 64-fish runs fish swam
     meanwhile into a fish that had stopped ahead), so this thread does not wait for it; and it checks
     every fish in one go of array arithmetic: checked one by one, each waited for the interpreter again,
     and a round took up to a second. Asked again after `BRAKE_AGAIN_S` while still closing: a mission
-    start sent after the brake sets the vehicle off again."""
+    start sent after the brake sets the vehicle off again.
+
+    ``between_s``: wall seconds since the round before. Each fish looks that much farther ahead (at
+    most `GUARD_LATE_MAX_S`): the next look may come as late, and on a saturated interpreter the
+    rounds come a second apart, not a tenth."""
     now = time.monotonic()
     watched = [(a, w) for a in agents for w in (a.watched(now),) if w is not None]
     if not watched:
         return
     ids, there, w = watched[0][0].core.guard.others(watched[0][1][0])
+    late = min(between_s, GUARD_LATE_MAX_S)
     found = closing(np.array([a.fish.id for a, _ in watched]), np.array([m[0] for _, (_, m) in watched]),
-                    np.array([m[1] for _, (_, m) in watched]), np.array([m[2] for _, (_, m) in watched]), ids, there, w)
+                    np.array([m[1] for _, (_, m) in watched]),
+                    np.array([m[2] + late * view.clock_rate for _, (view, m) in watched]), ids, there, w)
     for (a, _), hit in zip(watched, found):
         if hit is not None:
             a.brake(why_tripped(hit), now)

@@ -8,7 +8,7 @@ out of a cell it shares with another (it may: it cannot get out otherwise)
 passes within half a cell of it. So ten times a second the companion's guard
 thread (`companion.agent.executor.guard_round`; not the fish's own thread, which
 may wait seconds for a mission start or its turn on a loaded interpreter)
-predicts, for every vehicle swimming a mission, its closest approach to every
+predicts, for every vehicle that swims, its closest approach to every
 fish near it from where both are and how they swim, straight on (the other's
 pose moved on from when it was taken), over the time its stop takes and
 `GUARD_MARGIN_S` more (the horizon H):
@@ -38,7 +38,6 @@ from companion.agent.memory import FishMemory, FishState
 from companion.config import FleetConfig
 from companion.fleet import FleetState
 from companion.grid import Cell, Point
-from companion.mavlink import MODE_AUTO
 
 # A predicted closest approach below this many cells stops the fish (two fish closer than half a cell
 # touch; the fish track their lines to about 0.15 cells each).
@@ -121,12 +120,13 @@ class Guard:
 
     def under_way(self, view: ev.VehicleView) -> tuple[Point, np.ndarray, float] | None:
         """Where the fish is, its velocity (cells/s) and its horizon (fleet s) when the guard watches it:
-        its vehicle swims a mission (AUTO), whatever the fish's state says (a vehicle sets off as soon
-        as the mission start reaches it, and the acknowledgements may take seconds more). Reads and
-        changes nothing: the companion's guard thread asks it for every fish ten times a second
-        (`companion.agent.executor.guard_round`), whatever the fish's own thread is waiting for."""
+        its vehicle swims, whatever the fish's state or the vehicle's last HEARTBEAT say (a vehicle sets
+        off as soon as the mission start reaches it, the acknowledgements may take seconds more, and its
+        mode is heard once a second). Reads and changes nothing: the companion's guard thread asks it
+        for every fish ten times a second (`companion.agent.executor.guard_round`), whatever the fish's
+        own thread is waiting for."""
         st = view.state
-        if view.fleet_s is None or st.custom_mode != MODE_AUTO or not moving(view):
+        if view.fleet_s is None or not moving(view):
             return None
         v = np.array([-st.position.vn_mps, st.position.ve_mps]) / self.mem.spec.cell_m  # rows count southwards
         return self.mem.position(view), v, self.horizon_s(view)
