@@ -415,8 +415,8 @@ def _read_round(r: _Reader, seq: int) -> dict[str, int]:
 def encode_pose(d: dict) -> bytes:
     """The compact form of a ``shoal.pose/1`` dict (`companion.bus.pose_payload`)."""
     w = _Writer()
-    moving = "vn" in d
-    w.buf.append(POSE_FORMAT if moving else POSE_FORMAT_STILL)
+    with_velocity = "vn" in d
+    w.buf.append(POSE_FORMAT if with_velocity else POSE_FORMAT_STILL)
     w.u(to_ms(d["stamp"]))
     w.s(round(d["lat"] * 1e7))
     w.s(round(d["lon"] * 1e7))
@@ -424,7 +424,7 @@ def encode_pose(d: dict) -> bytes:
     w.u(0 if d["heading"] is None else round(d["heading"] * 10) % 3600 + 1)
     w.s(d["row"])
     w.s(d["col"])
-    if moving:
+    if with_velocity:
         w.s(round(d["vn"] * 100))
         w.s(round(d["ve"] * 100))
     flags = (POSE_STATES.index(d["state"]) | (8 if d["link"] == "lost" else 0) | (16 if d["armed"] else 0)

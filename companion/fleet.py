@@ -299,14 +299,17 @@ class FleetState:
         peer = self.peers.get(fish)
         return None if peer is None else peer.pose
 
-    def update_pose(self, pose: dict, now: float | None = None) -> None:
-        """The fish's latest pose; ``now`` (monotonic, default the clock's) moves its trail (`Around`)."""
+    def update_pose(self, pose: dict, now: float | None = None, located: bool = True) -> None:
+        """The fish's latest pose; ``now`` (monotonic, default the clock's) moves its trail (`Around`).
+        ``located``: into `poses` too; not for a fish of this process, whose link puts it there at every
+        position it reads (this pose, taken at a tick, is older than its stamp says)."""
         peer = self._writing(pose["fish"])
         peer.pose = pose
-        # a pose without a velocity (a companion that does not send one) is taken as standing still,
-        # one without a time is not used
-        self.poses.put(pose["fish"], pose["lat"], pose["lon"], pose.get("vn") or 0.0, pose.get("ve") or 0.0,
-                       pose.get("stamp", np.nan))
+        if located:
+            # a pose without a velocity (a companion that does not send one) is taken as standing still,
+            # one without a time is not used
+            self.poses.put(pose["fish"], pose["lat"], pose["lon"], pose.get("vn") or 0.0, pose.get("ve") or 0.0,
+                           pose.get("stamp", np.nan))
         self._follow(peer, (pose["row"], pose["col"]), now if now is not None else time.monotonic())
 
     def _follow(self, peer: Peer, cell: Cell, now: float) -> None:

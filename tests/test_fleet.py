@@ -344,3 +344,13 @@ def test_first_conflict_is_the_earliest_of_every_pair_of_intervals_and_steps(min
     # a swap mostly comes with a vertex conflict as early: the steps on their own
     swap = first_swap(mine, other)
     assert (None if swap is None else (swap.kind, swap.cell, swap.t)) == conflict_by_hand(mine, other, 0.0, True)
+
+
+def test_a_pose_of_a_fish_whose_link_locates_it_is_not_put_in_the_pose_table_again():
+    fs = FleetState({1: 1, 2: 2}, 30.0)
+    fs.update_pose({"fish": 1, "row": 3, "col": 4, "lat": 33.8, "lon": -118.4, "vn": 0.5, "ve": 0.0,
+                    "stamp": 10.0}, now=100.0, located=False)
+    fs.update_pose({"fish": 2, "row": 5, "col": 6, "lat": 33.7, "lon": -118.3, "stamp": 11.0}, now=100.0)
+    ids, rows = fs.poses.table()
+    assert ids.tolist() == [2] and rows[0].tolist() == [33.7, -118.3, 0.0, 0.0, 11.0]
+    assert fs.latest_pose(1)["row"] == 3  # still the fleet's latest pose of it, and its trail

@@ -77,7 +77,7 @@ class FishCore:
         self.mem = FishMemory(cfg, fish, seq)
         self.world = WorldView(cfg.grid, chart)
         self.hazards = Hazards(cfg, self.mem, self.world, fleet)
-        self.guard = Guard(cfg, self.mem, fleet)
+        self.guard = Guard(self.mem, fleet)
         self.voyage = Voyage(cfg, self.mem, self.world, fleet, self.guard)
         self.geofence = Geofence(cfg, self.mem, self.world, self.hazards)
         self.diagnostics = Diagnostics(self.mem, cfg.companion.position_timeout_s, cfg.companion.auto_timeout_s)

@@ -275,7 +275,7 @@ class FishAgent:
     def _publish_pose(self, a: ev.PublishPose) -> None:
         """Every tick into the local fleet state (siblings filter our echoes), ~2 Hz to the siblings
         (a sample of this fish's clock each, `companion.clocks`) and onto the bus."""
-        self.fleet.update_pose(a.pose)
+        self.fleet.update_pose(a.pose, located=False)  # its link keeps it in the fleet's poses
         if a.to_bus:
             self.siblings(self.fish.id, "pose", (a.pose, time.monotonic()))
             if self.bus is not None:

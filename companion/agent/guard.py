@@ -35,7 +35,6 @@ from numba import njit
 
 from companion.agent import events as ev
 from companion.agent.memory import FishMemory, FishState
-from companion.config import FleetConfig
 from companion.fleet import FleetState
 from companion.grid import Cell, Point
 
@@ -108,8 +107,8 @@ def moving(view: ev.VehicleView) -> bool:
 class Guard:
     """One fish's check of its closest approach to the fish round it (see the module docstring)."""
 
-    def __init__(self, cfg: FleetConfig, mem: FishMemory, fleet: FleetState):
-        self.cfg, self.mem, self.fleet = cfg, mem, fleet
+    def __init__(self, mem: FishMemory, fleet: FleetState):
+        self.mem, self.fleet = mem, fleet
         spec = mem.spec
         # the grid's lat/lon -> (row, col) is linear (`GridSpec.latlon_to_ne`): its two slopes, once
         n0, e0 = spec.latlon_to_ne(spec.origin_lat, spec.origin_lon)
@@ -134,11 +133,7 @@ class Guard:
     def tripped(self, view: ev.VehicleView) -> str | None:
         """Why the fish must stop now, under way (a fish it is about to come within `GUARD_CELLS` of), or None."""
         motion = self.under_way(view)
-        if motion is None:
-            return None
-        ids, there, w = self.others(view)
-        found = closing(np.array([self.mem.fish.id]), np.array([motion[0]]), motion[1][None, :],
-                        np.array([motion[2]]), ids, there, w)[0]
+        found = None if motion is None else self._closing(view, *motion)
         return None if found is None else why_tripped(found)
 
     def on_tripped(self, e: ev.GuardTripped) -> list:
