@@ -169,13 +169,15 @@ def chart_scenario_toml(rows: int, cols: int, fish, uncharted: list[tuple[int, i
 class Recorder:
     """A test-owned Zenoh session on ``shoal/<fleet>/**``: every sample, parsed as JSON, in arrival order."""
 
-    def __init__(self, fleet: str, connect: list[str], accept=None):
+    def __init__(self, fleet: str, connect: list[str], accept=None, listen: str | None = None):
         """``accept(key, payload)``: which samples to keep (default: all); those that are not JSON are
-        never kept, only counted (``dropped``)."""
+        never kept, only counted (``dropped``). ``listen``: an endpoint the companions connect to, so
+        that the recorder subscribes before they start (a sample published once, such as a sonar's
+        first obstacle, would otherwise be missed by a recorder that joined after it)."""
         conf = zenoh_config("peer", (), connect)
         self.accept = accept or (lambda k, d: True)
         self.dropped = 0
-        conf.insert_json5("listen/endpoints", "[]")
+        conf.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
         self.fleet = fleet
         self.session = zenoh.open(conf)
         self._q: queue.Queue = queue.Queue()
@@ -236,9 +238,10 @@ class FleetRun:
     """Emulator + companion process(es) for one scenario, on ephemeral ports; everything stopped on exit.
 
     ``groups`` splits the fish among companion processes (``--fish``); process
-    k listens on its own endpoint and connects to the endpoints of processes
-    before it, or, with ``client_of``, is a Zenoh client of the router at
-    ``client_of[k]`` (started by the caller; the recorder joins ``recorder_at``).
+    k listens on its own endpoint and connects to the recorder's and to the
+    endpoints of processes before it, or, with ``client_of``, is a Zenoh client
+    of the router at ``client_of[k]`` (started by the caller; the recorder joins
+    ``recorder_at``).
     """
 
     def __init__(self, tmp_path: Path, rows: int, cols: int, chart: np.ndarray, fish, groups=None,
@@ -254,6 +257,8 @@ class FleetRun:
         self.recorder_at = recorder_at
         self.accept = accept  # which samples the recorder keeps (`Recorder`)
         self.endpoints = [f"tcp/127.0.0.1:{free_port()}" for _ in self.groups]
+        # peers: the recorder listens here, opened before the companions, which connect to it
+        self.recorder_listen = None if client_of is not None else f"tcp/127.0.0.1:{free_port()}"
         (tmp_path / "chart.map").write_text(format_movingai(chart))
         if scenario is None:
             scenario = tmp_path / "scenario.toml"
@@ -262,7 +267,8 @@ class FleetRun:
         self.configs = []
         for k, _ in enumerate(self.groups):
             path = tmp_path / f"fleet{k}.toml"
-            connect, mode = (self.endpoints[:k], "peer") if client_of is None else ([client_of[k]], "client")
+            connect, mode = ([self.recorder_listen, *self.endpoints[:k]], "peer") if client_of is None \
+                else ([client_of[k]], "client")
             path.write_text(fleet_toml(self.fleet, rows, cols, sorted(self.goals.items()), self.base,
                                        self.endpoints[k], connect, tmp_path / "chart.map", planner, mode))
             self.configs.append(path)
@@ -275,6 +281,8 @@ class FleetRun:
 
     def __enter__(self) -> FleetRun:
         try:
+            if self.recorder_listen is not None:
+                self._open_recorder()
             self.stack.enter_context(self.procs)
             self.sitl = self.procs.emulator(self.scenario, speedup=self.speedup, base_port=self.base,
                                             summary=self.summary_path, truth_log=self.tmp / "truth.jsonl",
@@ -282,13 +290,19 @@ class FleetRun:
             for k, group in enumerate(self.groups):
                 self.companions.append(self.procs.companion(self.configs[k], fish=self._fish(k),
                                                             name=f"companion{group}"))
-            self.recorder = Recorder(self.fleet, self.endpoints if self.recorder_at is None else [self.recorder_at],
-                                     self.accept)
-            self.stack.callback(self.recorder.close)
+            if self.recorder is None:  # clients: through their router, which is up by now
+                self._open_recorder()
         except BaseException:
             self.stack.close()
             raise
         return self
+
+    def _open_recorder(self) -> None:
+        if self.recorder_listen is not None:
+            self.recorder = Recorder(self.fleet, [], self.accept, listen=self.recorder_listen)
+        else:
+            self.recorder = Recorder(self.fleet, self.endpoints if self.recorder_at is None else [self.recorder_at], self.accept)
+        self.stack.callback(self.recorder.close)
 
     def __exit__(self, *exc) -> None:
         self.stack.close()
