@@ -129,6 +129,14 @@ def kinds(actions):
     return [type(a).__name__ for a in actions]
 
 
+def took(f: Fish, plan_s: float, upload_s: float, start_s: float) -> None:
+    """The fish's latest planning, upload and mission start took this long (wall s), and its replans
+    set it off in their sum (no waits between the steps)."""
+    f.core.mem.took.update(plan=plan_s, upload=upload_s, start=start_s)
+    f.core.mem.set_off_took.clear()
+    f.core.mem.set_off_took.append(plan_s + upload_s + start_s)
+
+
 def test_the_first_plan_is_planned_uploaded_started_and_published(tmp_path):
     f = Fish(tmp_path)
     done = f.set_off()
@@ -336,7 +344,7 @@ def test_a_fish_whose_replan_would_take_a_cell_of_swimming_stops_first_and_publi
 def test_every_plan_says_how_long_the_fish_takes_to_change_course(tmp_path, upload_s, stops_took, react_s):
     f = Fish(tmp_path)
     f.set_off()
-    f.core.mem.took.update(plan=0.2, upload=upload_s, start=0.4)
+    took(f, 0.2, upload_s, 0.4)
     f.core.mem.stops_took.extend(stops_took)
     view = dataclasses.replace(f.view(), clock_rate=2.0)
     published = [a for a in f.core.voyage.stop_and_hold(view, "test", FishState.HOLDING) if isinstance(a, ev.PublishPlan)]
@@ -477,7 +485,7 @@ def test_while_its_replan_is_under_way_a_fish_stops_for_a_fish_in_its_way_and_re
 
 def test_a_replan_is_timed_from_when_the_fish_is_expected_to_set_off_and_published_from_when_it_does(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
-    f.core.mem.took.update(plan=0.3, upload=1.0, start=0.2)  # 1.5 s from planning to setting off
+    took(f, 0.3, 1.0, 0.2)  # 1.5 s from planning to setting off
     f.core.mem.replan.request("off path", f.view().mono_s, delay_s=0.0)
     f.t = 0.05
     route = next(a for a in f.run(f.handle(ev.ClockTick)) if isinstance(a, ev.PlanRoute))
@@ -486,6 +494,21 @@ def test_a_replan_is_timed_from_when_the_fish_is_expected_to_set_off_and_publish
     done = f.run(f.core.handle(f.outcome(route)))
     plan = next(a.plan for a in done if isinstance(a, ev.PublishPlan) and a.plan.moving)
     assert plan.times[0] == pytest.approx(T0 + 0.05, abs=0.01)
+
+
+def test_a_replan_is_timed_by_how_long_the_last_ones_took_to_set_the_fish_off_waits_included(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)
+    for wait_s in (0.9, 2.0):
+        f.core.mem.replan.request("off path", f.view().mono_s, delay_s=0.0)
+        (route,) = f.handle(ev.ClockTick)
+        planned = f.outcome(route)  # planning itself takes milliseconds ...
+        f.t += wait_s  # ... and its outcome, the upload's and the start's wait for the fish's ticks
+        f.run(f.core.handle(dataclasses.replace(planned, view=f.view())))
+        assert f.core.state == FishState.RUNNING
+    assert list(f.core.mem.set_off_took) == pytest.approx([0.0, 0.9, 2.0])  # the first: fish 2's first route
+    f.core.mem.replan.request("off path", f.view().mono_s, delay_s=0.0)
+    (route,) = f.handle(ev.ClockTick)
+    assert route.t0 == pytest.approx(T0 + f.t + 0.9)  # their median, not the steps' 0.01 s
 
 
 def test_what_was_asked_about_the_route_left_is_dropped_when_the_new_one_sets_off(tmp_path):
@@ -516,11 +539,10 @@ def test_a_fish_in_the_cells_of_anothers_hold_stops_only_when_it_swims_on_at_tha
     assert done == (["Stop", "PublishPlan", "PublishStatus"] if stops else [])
 
 
-@pytest.mark.parametrize("took, stops", [((0.5, 1.0, 0.5), True), ((0.1, 0.1, 0.1), False)])
-def test_a_moving_fish_in_the_way_sooner_than_a_new_course_stops_this_one_first(tmp_path, took, stops):
+@pytest.mark.parametrize("steps, stops", [((0.5, 1.0, 0.5), True), ((0.1, 0.1, 0.1), False)])
+def test_a_moving_fish_in_the_way_sooner_than_a_new_course_stops_this_one_first(tmp_path, steps, stops):
     f = fish_2_after_fish_1(tmp_path)
-    plan_s, upload_s, start_s = took
-    f.core.mem.took.update(plan=plan_s, upload=upload_s, start=start_s)
+    took(f, *steps)
     f.t, f.rc = 0.1, (2.5, 0.6)
     # fish 1 (it outranks fish 2) comes down column 2 and is in [2, 2] over [0, 1.25] s; fish 2 enters
     # it at 2.5 s, closer than 0.6 of the 3 s margin: 2.4 s from now. A new course takes the debounce,
@@ -542,7 +564,7 @@ def test_a_moving_fish_in_the_way_sooner_than_a_new_course_stops_this_one_first(
 def test_a_replan_keeps_clear_of_what_lower_fish_swim_until_they_can_hear_of_it(tmp_path, took_s, cells):
     f = Fish(tmp_path)
     f.set_off()
-    f.core.mem.took.update(plan=took_s / 2, upload=took_s / 2, start=0.0)
+    took(f, took_s / 2, took_s / 2, 0.0)
     # fish 2 (lower) swims down column 5 a cell every 1.25 s, and needs 2.5 s to react to a plan
     below = Plan("t", 2, 7, T0, "planned", (0, 5), (9, 5), tuple((r, 5) for r in range(10)),
                  tuple(T0 + 1.25 * r for r in range(10)), react_s=2.5)
@@ -558,7 +580,7 @@ def test_a_replan_keeps_clear_of_what_lower_fish_swim_until_they_can_hear_of_it(
 def test_how_late_a_fish_hears_plans_is_part_of_its_reaction_time(tmp_path):
     f = Fish(tmp_path)
     f.set_off()
-    f.core.mem.took.update(plan=0.2, upload=0.3, start=0.4)
+    took(f, 0.2, 0.3, 0.4)
     for age in (0.5, 1.5, 0.2, 3.0, 12.0, -1.0):  # 12 s and -1 s are clocks that disagree: left out
         heard = Plan("t", 2, 7, T0 + f.t - age, "planned", (2, 0), (2, 9), ((2, 0),), (T0,))
         f.run(f.core.handle(ev.PlanHeard(f.view(), heard, fresh=True)))
@@ -586,6 +608,29 @@ def test_a_fish_that_will_have_swum_off_the_clear_way_by_the_time_it_starts_stop
     # ... from where the line to [0, 9] crosses [1, 2]
     assert done == [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
     assert (f.core.mem.replan.reason, f.core.mem.replan.urgent_at) == ("moved during the upload", -math.inf)
+
+
+@pytest.mark.parametrize("upload_s, rocks, goes", [(0.0, [(1, 2)], "straight on"),
+                                                   (1.0, [(1, 2)], "back through its cell's centre"),
+                                                   (1.0, [(1, 2), (1, 1)], "nowhere before it stops")])
+def test_a_fish_in_auto_gets_a_mission_whose_first_leg_is_clear_from_where_the_upload_ends(tmp_path, upload_s, rocks,
+                                                                                            goes):
+    chart = np.zeros((10, 10), bool)
+    for rock in rocks:
+        chart[rock] = True  # below row 0, along which the fish plans
+    f = Fish(tmp_path, chart=chart)
+    f.set_off()
+    f.core.mem.took["upload"] = upload_s
+    f.velocity_ne = (-0.8, 0.8)  # drifting south-east: a second on, at (1.3, 1.3)
+    f.t = 0.2
+    f.core.mem.replan.request("test", f.view().mono_s, delay_s=0.0)
+    route = f.core.handle(ev.ClockTick(f.view()))[-1]
+    done = f.core.handle(f.outcome(route))
+    # the vehicle swims the new mission's first item as soon as the upload ends: from (1.3, 1.3) the
+    # line to [0, 9] crosses [1, 2]; the way back to [0, 0]'s centre is clear, unless [1, 1] is a rock too
+    assert [tuple(w) for w in f.core.voyage.pending.waypoints] == (
+        [(0, 9)] if goes == "straight on" else [(0, 0), (0, 9)])
+    assert kinds(done) == (["Stop", "Upload"] if goes == "nowhere before it stops" else ["Upload"])
 
 
 def test_a_stopped_fish_by_a_wall_sets_off_back_to_its_cell_centre(tmp_path):

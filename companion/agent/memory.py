@@ -12,6 +12,7 @@ import bisect
 import collections
 import dataclasses
 import logging
+import statistics
 from enum import Enum
 
 from companion import bus
@@ -34,6 +35,12 @@ log = logging.getLogger("shoal.companion")
 # mission's first waypoint. On a quiet link (tens of milliseconds) nothing changes.
 SLOW_REPLAN_CELLS = 1.0
 STOPS_KEPT = 5
+# How long a replan takes to set the fish off (from the decision to the mission start's answer) is
+# the median of the last this many. The steps' own times leave out the waits between them (each
+# outcome reaches the fish's thread at its next tick): in a process serving 64 fish on 2 cores those
+# added 0.9 s (median) to the 1.7 s that planning and the upload took, and routes timed from the sum
+# of the steps set off late into the plans they were made round.
+SET_OFF_KEPT = 5
 # How late this fish hears the others' plans (fleet s from a plan's stamp to its decision on it: the
 # publisher, the bus, the companion's queues) is the 90th percentile of the last this many plans heard.
 # In a process serving 64 fish on 2 cores a plan is heard a second or two after it was made, where a
@@ -96,6 +103,7 @@ class FishMemory:
         self.plan_repeats = 0  # how often the latest plan was published again (`PLAN_REPEAT_S`)
         self.took = {"plan": 0.0, "upload": 0.0, "start": 0.0}  # wall seconds the latest of each took
         self.stops_took: collections.deque[float] = collections.deque(maxlen=STOPS_KEPT)  # the mode changes
+        self.set_off_took: collections.deque[float] = collections.deque(maxlen=SET_OFF_KEPT)  # `setting_off_s`
         self.heard_late: collections.deque[float] = collections.deque(maxlen=HEARD_KEPT)  # `hear_s`
         self.clock: dict | None = None  # published in every status (`companion.agent.clockwatch`)
         self.position_check = PositionCheck(self.spec, fish.speed_mps, self.log)
@@ -167,8 +175,10 @@ class FishMemory:
         return self.replan.debounce_s * clock_rate + self.setting_off_s(clock_rate)
 
     def setting_off_s(self, clock_rate: float) -> float:
-        """Fleet seconds from starting to plan until the fish swims the new plan: planning, upload and
-        start, as long as its latest took."""
+        """Fleet seconds from starting to plan until the fish swims the new plan: the median of its last
+        `SET_OFF_KEPT` replans, or before the first, planning, upload and start as long as each took."""
+        if self.set_off_took:
+            return statistics.median(self.set_off_took) * clock_rate
         t = self.took
         return (t["plan"] + t["upload"] + t["start"]) * clock_rate
 

@@ -55,6 +55,7 @@ class Voyage:
         self.pending: Pending | None = None
         self.working: str | None = None  # "planning" or "uploading" while a replan is under way
         self.planned_at = 0.0  # fleet time the route under way was planned from (`FishCore`)
+        self.began = 0.0  # monotonic s the replan under way was decided (`FishMemory.setting_off_s`)
 
     def start_replan(self, view: ev.VehicleView, reason: str, urgent: bool) -> list:
         """Plan from the current cell; a non-urgent replan waits while the rate limit is reached."""
@@ -71,7 +72,7 @@ class Voyage:
         actions = self._stop_if_slow(view)
         respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.replan_commit_until(view))
         self.mem.planned_round = {str(p.fish): p.seq for p in respected}
-        self.working, self.planned_at = "planning", view.fleet_s
+        self.working, self.planned_at, self.began = "planning", view.fleet_s, view.mono_s
         # timed from when the fish will set off (`setting_off_s`): a route timed from now was shifted by
         # that much at the start (seconds on a loaded companion), out of the gaps between the plans it
         # was made round, and replanned again at once
@@ -115,13 +116,20 @@ class Voyage:
         return self._upload(e.view, result)
 
     def _upload(self, view: ev.VehicleView, result: PlanResult) -> list:
-        origin = self.mem.position(view)
+        origin, blocked = self.mem.position(view), self.world.blocked
+        # a vehicle in AUTO swims the new mission's first item from wherever the upload's end finds it
+        upload_s = 0.0 if self.mem.stopped else self.mem.took["upload"]
         # the fish is in the first waypoint's cell and swims straight on from where it is, unless
         via_start = (hold_times(result.cells, result.times, result.waypoints[:1])[0] > 0  # it must wait there
                      # the plan's first segment starts at the cell centre; from where the fish really is,
-                     # the straight line to the next waypoint would touch a blocked cell or another fish's cells
-                     or not clear_line(self.world.blocked, origin, result.waypoints[1])
+                     # or will be, the straight line to the next waypoint would touch a blocked cell or
+                     # another fish's cells
+                     or not _clear_to(self.mem, blocked, view, result.waypoints[1], upload_s)
                      or self._first_leg_conflict(view, result, origin) is not None)
+        stop = []
+        if via_start and not _clear_to(self.mem, blocked, view, result.waypoints[0], upload_s):
+            # nor is the way back through the start cell's centre: it stops before it gets the mission
+            stop = [ev.Stop("the way to the new route's first waypoint will not be clear by the upload's end", 0.0)]
         waypoints = result.waypoints if via_start else result.waypoints[1:]
         holds = hold_times(result.cells, result.times, waypoints)
         home = view.state.home
@@ -129,7 +137,7 @@ class Voyage:
         items = [items[0]] + [_with_hold(it, h) for it, h in zip(items[1:], holds)]
         self.pending = Pending(result, waypoints, via_start, tuple(items))
         self.working = "uploading"
-        return [ev.Upload(tuple(items))]
+        return stop + [ev.Upload(tuple(items))]
 
     def _first_leg_conflict(self, view: ev.VehicleView, result: PlanResult, origin: Point, via_start: bool = False,
                             new_only: bool = False):
@@ -165,7 +173,7 @@ class Voyage:
             self.mem.replan.request("upload failed", e.view.mono_s + 1.0, urgent_at=-math.inf if self.mem.stopped else math.inf)
             return []
         self.mem.log.info("uploaded %d items in %.0f ms (%d retries)", len(pending.items), up.elapsed_s * 1e3, up.retries)
-        if not _clear_to(self.mem, self.world.blocked, e.view, pending.waypoints[0]):
+        if not _clear_to(self.mem, self.world.blocked, e.view, pending.waypoints[0], self.mem.took["start"]):
             # the fish swam on during the upload and the new first segment is no longer clear from there,
             # or will not be from where the start finds it: starting the mission would take it through a
             # blocked cell, so it stops and plans from here (on a loaded machine at a high speedup fish
@@ -199,32 +207,12 @@ class Voyage:
                                 urgent_at=-math.inf if self.mem.stopped else math.inf)
             return []
         view, pending = e.view, self.pending
-        result = pending.result
-        now = view.fleet_s
-        first, last = waypoint_times(result.cells, result.times, result.waypoints, now, self.mem.sec_per_cell)
+        self.mem.set_off_took.append(view.mono_s - self.began)
         origin = self.mem.position(view)
-        ahead = _heading_to(view, result.waypoints, origin, pending.via_start)
-        if ahead is None:
-            # the route was timed from when the fish was expected to set off; it sets off now, after
-            # the upload (seconds of fleet time at a speedup), sooner or later: publish when it will
-            # really be where
-            late = now - first[result.waypoints[0]]
-            swum = [(p, arr + late, dep + late) for p, arr, dep in stops(result.waypoints, first, last, origin,
-                                                                         pending.via_start)]
-        else:
-            # the vehicle started the mission before its acknowledgement came (a slow link) and has
-            # passed waypoints since: the track goes on from where it is, not back to the first, and
-            # the plan's waypoints are the fish's cell and those still ahead (as its stops, which
-            # the compact form carries)
-            planned = stops(result.waypoints, first, last)
-            i = ahead
-            # there from here at the fish's speed: its time on the segment, or the way back to the
-            # waypoint the vehicle still swims to when it is past it
-            late = now + math.dist(origin, planned[i][0]) * self.mem.sec_per_cell - planned[i][1]
-            swum = [(origin, now, now)] + [(p, a + late, d + late) for p, a, d in planned[i:]]
-            result = dataclasses.replace(result, waypoints=[cell_of(origin)] + list(result.waypoints[i:]))
+        result, swum, late = _set_off(view, pending, origin, self.mem.sec_per_cell)
         actions = self._adopt(view, result, swum, len(pending.items) - 1)
-        actions += self.mem.set_state(view, FishState.RUNNING, f"plan {self.mem.seq}: {len(pending.waypoints)} waypoints")
+        actions += self.mem.set_state(view, FishState.RUNNING,
+                                      f"plan {self.mem.seq}: {len(pending.waypoints)} waypoints, {late:+.1f} s off its timing")
         self.replan_if_conflicting(view, f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:+.1f} s off its plan")
         return actions
 
@@ -349,6 +337,33 @@ class Voyage:
             view, FishState.REACHED, f"reached goal {list(self.mem.goal)}")
 
 
+def _set_off(view: ev.VehicleView, pending: Pending, origin: Point, sec_per_cell: float):
+    """The route a fish that set off from ``origin`` now swims (the plan's, or the part still ahead), its
+    stops timed as it will swim them, and how late it set off (fleet s) against the plan's timing."""
+    result = pending.result
+    now = view.fleet_s
+    first, last = waypoint_times(result.cells, result.times, result.waypoints, now, sec_per_cell)
+    ahead = _heading_to(view, result.waypoints, origin, pending.via_start)
+    if ahead is None:
+        # the route was timed from when the fish was expected to set off; it sets off now, after
+        # the upload (seconds of fleet time at a speedup), sooner or later: publish when it will
+        # really be where
+        late = now - first[result.waypoints[0]]
+        return result, [(p, arr + late, dep + late) for p, arr, dep in stops(result.waypoints, first, last, origin,
+                                                                             pending.via_start)], late
+    # the vehicle started the mission before its acknowledgement came (a slow link) and has
+    # passed waypoints since: the track goes on from where it is, not back to the first, and
+    # the plan's waypoints are the fish's cell and those still ahead (as its stops, which
+    # the compact form carries)
+    planned = stops(result.waypoints, first, last)
+    i = ahead
+    # there from here at the fish's speed: its time on the segment, or the way back to the
+    # waypoint the vehicle still swims to when it is past it
+    late = now + math.dist(origin, planned[i][0]) * sec_per_cell - planned[i][1]
+    swum = [(origin, now, now)] + [(p, a + late, d + late) for p, a, d in planned[i:]]
+    return dataclasses.replace(result, waypoints=[cell_of(origin)] + list(result.waypoints[i:])), swum, late
+
+
 def _heading_to(view: ev.VehicleView, waypoints: list[Cell], origin: Point, via_start: bool) -> int | None:
     """The waypoint a fish that has already passed its second one swims to (`along_route`, on the
     segments up to the vehicle's current mission item); None for a fish that has not."""
@@ -361,11 +376,11 @@ def _heading_to(view: ev.VehicleView, waypoints: list[Cell], origin: Point, via_
     return None if i < 2 else i
 
 
-def _clear_to(mem: FishMemory, blocked, view: ev.VehicleView, waypoint: Cell) -> bool:
-    """Whether the line to ``waypoint`` is clear from where the fish is, and from where it will be when
-    a mission start as long as its latest has gone through (under load that takes most of a second)."""
+def _clear_to(mem: FishMemory, blocked, view: ev.VehicleView, waypoint: Cell, within_s: float) -> bool:
+    """Whether the line to ``waypoint`` is clear from where the fish is, and from where it will be in
+    ``within_s`` wall seconds (a mission start or an upload: under load most of a second or more)."""
     here, pos = mem.position(view), view.state.position
-    ahead = mem.took["start"] * view.clock_rate / mem.spec.cell_m  # cells swum meanwhile per m/s
+    ahead = within_s * view.clock_rate / mem.spec.cell_m  # cells swum meanwhile per m/s
     return _clear_from(blocked, here, (here[0] - pos.vn_mps * ahead, here[1] + pos.ve_mps * ahead), waypoint)
 
 
