@@ -560,6 +560,23 @@ def test_a_moving_fish_in_the_way_sooner_than_a_new_course_stops_this_one_first(
     assert f.core.mem.replan.due == pytest.approx(100.1) and f.core.mem.replan.urgent_at == -math.inf
 
 
+@pytest.mark.parametrize("col, at_s, status, replans", [
+    (6, 8.0, "planned", True),  # a conflict 8 s ahead: within the time a new course takes and 12 s more
+    (9, 30.0, "planned", False),  # 30 s ahead, with a moving fish: it will likely have planned again by then
+    (9, 30.0, "holding", True),  # with a fish that stands there: it will not go away
+])
+def test_a_conflict_with_a_moving_fish_far_ahead_is_left_for_a_later_check(tmp_path, col, at_s, status, replans):
+    f = fish_2_after_fish_1(tmp_path)  # along row 2, at [2, 6] 7.5 s from now, at its goal [2, 9] from 11.25 s
+    cells = tuple((r, col) for r in range(10)) if status == "planned" else ((2, col),)
+    times = tuple(T0 + at_s + 1.25 * (r - 2) for r in range(10)) if status == "planned" else (T0 + at_s,)
+    other = Plan("t", 1, 7, T0, status, cells[0], cells[-1], cells, times)
+    f.fleet.update_plan(other)
+    assert f.run(f.handle(ev.PlanHeard, other)) == []
+    assert f.core.mem.replan.due is not None if replans else f.core.mem.replan.due is None
+    if replans:
+        assert f.core.mem.replan.reason.startswith(f"vertex conflict with fish 1 at [2, {col}]")
+
+
 @pytest.mark.parametrize("took_s, cells", [(0.0, 5), (2.5, 7)])
 def test_a_replan_keeps_clear_of_what_lower_fish_swim_until_they_can_hear_of_it(tmp_path, took_s, cells):
     f = Fish(tmp_path)

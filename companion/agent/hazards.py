@@ -281,7 +281,7 @@ class Hazards:
         # uploaded would take it into that fish
         reach_s = self.mem.course_change_s(view.clock_rate) + self.mem.sec_per_cell
         if ahead_s > reach_s and (bound.moving or ahead_s > STOP_CONFLICT_CELLS * self.mem.sec_per_cell):
-            self.mem.replan.request_for_conflict(str(c), c.t, view.mono_s)
+            self.mem.replan_for_conflict(view, str(c), c, bound.moving)
             return []
         self.mem.replan.request(str(c), view.mono_s, urgent_at=-math.inf, delay_s=0.0)
         return [ev.Stop(f"fish {bound.fish} {bound.status} at {list(c.cell)}, {max(ahead_s, 0.0):.1f} s ahead", 0.0)]

@@ -20,7 +20,7 @@ from companion.agent import events as ev
 from companion.agent.glitch import PositionCheck
 from companion.agent.replan import ReplanScheduler
 from companion.config import FishConfig, FleetConfig
-from companion.conflict import sliced
+from companion.conflict import Conflict, sliced
 from companion.fleet import commit_until
 from companion.grid import Cell, Point, cells_near
 from companion.schedule import Schedule
@@ -46,6 +46,11 @@ SET_OFF_KEPT = 5
 # In a process serving 64 fish on 2 cores a plan is heard a second or two after it was made, where a
 # quiet one takes a few hundredths; the fleet must keep clear of what the fish swims meanwhile too.
 HEARD_KEPT = 20
+# A conflict with a moving fish's plan farther ahead than the time this fish takes to change course and
+# this many fleet seconds more is not replanned for yet: in a crowd that fish plans again every few
+# seconds, and a replan for each of its plans ran down the priority order (half the conflicts a 64-fish
+# fleet replanned for were 12 s or more ahead). The fleet checks find it again as it comes closer.
+LATER_CONFLICT_S = 12.0
 HEARD_MAX_S = 10.0  # a longer delay is a clock that disagrees (`companion.clocks`), not a slow fish
 
 
@@ -181,6 +186,13 @@ class FishMemory:
             return statistics.median(self.set_off_took) * clock_rate
         t = self.took
         return (t["plan"] + t["upload"] + t["start"]) * clock_rate
+
+    def replan_for_conflict(self, view: ev.VehicleView, reason: str, c: Conflict, moving: bool) -> None:
+        """Ask for a replan for ``c``, a conflict with a plan this fish respects, unless it is with a moving
+        fish's plan farther ahead than `LATER_CONFLICT_S` past the time a new course takes."""
+        if moving and c.t - view.fleet_s > self.course_change_s(view.clock_rate) + LATER_CONFLICT_S:
+            return
+        self.replan.request_for_conflict(reason, c.t, view.mono_s)
 
     def heard(self, plan: bus.Plan, fleet_s: float | None) -> None:
         """Another fish's plan, just heard from the bus at ``fleet_s``: how late (`hear_s`)."""

@@ -295,7 +295,8 @@ class Voyage:
         c = self.fleet.first_binding_conflict(self.mem.fish.id, ahead, self.mem.commit_until(view.fleet_s),
                                               check_margin(self.mem.margin_s), view.mono_s)
         if c is not None:
-            self.mem.replan.request_for_conflict(f"{why}: {c}", c.t, view.mono_s)
+            other = self.fleet.latest_plan(c.other)
+            self.mem.replan_for_conflict(view, f"{why}: {c}", c, other is not None and other.moving)
 
     def _still(self, view: ev.VehicleView, status: str, cell: Cell, coast: bool = False) -> list:
         """Publish a plan that holds ``cell`` and every cell within `TRACK_HALFWIDTH_CELLS` of where the
