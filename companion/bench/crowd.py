@@ -8,7 +8,8 @@ path from the fleet state to a route is timed: ``FleetState.plans_to_respect``,
 `reservations_for` and the planner with the paper's parameters
 (`companion.agent.planning.plan_route`, fallbacks included). Once with every other
 fish's plan in the fleet state and once with only the 3 that come next on the
-ring; medians and p95 over the fish.
+ring, timed back to back, three times each in alternating order; medians and p95
+over the fish of each route's median.
 
     python -m companion.bench.crowd [--fish 64] [--seed 0]
 
@@ -40,6 +41,7 @@ SEC_PER_CELL = 1.25  # 1 m cells at 0.8 m/s
 MARGIN_S = 3.0
 T0 = 1000.0
 FISH = 64
+REPEATS = 3  # timings of each route and fleet size (`plan_times`)
 
 
 def ring(fish: int, size: int = 64) -> list[tuple[int, int]]:
@@ -55,8 +57,10 @@ def straight_plan(fish: int, a, b) -> Plan:
     return Plan("bench", fish, 1, T0, "planned", a, b, tuple(cells), tuple(times))
 
 
-def plan_times(fish: int, others: int, seed: int) -> list[float]:
-    """Seconds to plan each fish's route with ``others`` of the other plans reserved."""
+def plan_times(fish: int, seed: int, repeats: int = REPEATS) -> tuple[list[float], list[float]]:
+    """Seconds per route with 3 other plans reserved and with all the others: for each fish, the two
+    timed back to back, `REPEATS` times in alternating order, the median of each (a burst of load on a
+    shared machine then slows both alike, not only the half of the run it falls in)."""
     spec = GridSpec(rows=64, cols=64, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
     starts = ring(fish)
     grid = random_grid(64, 64, 0.10, np.random.default_rng(seed))
@@ -66,29 +70,34 @@ def plan_times(fish: int, others: int, seed: int) -> list[float]:
     goals = [starts[(i + fish // 2) % fish] for i in range(fish)]
     plans = [straight_plan(i + 1, starts[i], goals[i]) for i in range(fish)]
     kwargs = PlannerConfig().kwargs() | {"seed": seed}
-    out = []
+    out: dict[int, list[float]] = {3: [], fish - 1: []}
     for i in range(fish):
         me = i + 1
-        fleet = FleetState({f: (0 if f != me else 1) for f in range(1, fish + 1)}, 30.0)  # every other outranks me
-        for k in range(1, others + 1):
-            fleet.update_plan(plans[(i + k) % fish])
-        t = time.perf_counter()
-        respected = fleet.plans_to_respect(me, 0.0, commit_until=commit_until(T0, SEC_PER_CELL))
-        routing = plan_route(world, starts[i], goals[i], T0, respected, kwargs, SEC_PER_CELL, MARGIN_S)
-        out.append(time.perf_counter() - t)
-        assert routing.result is not None
-    return out
+        took: dict[int, list[float]] = {n: [] for n in out}
+        for k in range(repeats):
+            for others in (3, fish - 1) if k % 2 == 0 else (fish - 1, 3):
+                fleet = FleetState({f: (0 if f != me else 1) for f in range(1, fish + 1)}, 30.0)  # all outrank me
+                for j in range(1, others + 1):
+                    fleet.update_plan(plans[(i + j) % fish])
+                t = time.perf_counter()
+                respected = fleet.plans_to_respect(me, 0.0, commit_until=commit_until(T0, SEC_PER_CELL))
+                routing = plan_route(world, starts[i], goals[i], T0, respected, kwargs, SEC_PER_CELL, MARGIN_S)
+                took[others].append(time.perf_counter() - t)
+                assert routing.result is not None
+        for n, ts in took.items():
+            out[n].append(statistics.median(ts))
+    return out[3], out[fish - 1]
 
 
 def compare(fish: int, seed: int) -> tuple[list[float], list[float]]:
     """Seconds per route with 3 other plans reserved and with all the others."""
     plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # compile the kernels first
-    return plan_times(fish, 3, seed), plan_times(fish, fish - 1, seed)
+    return plan_times(fish, seed)
 
 
 def run_crowd(opts: BenchOptions, progress: Progress) -> BenchOutput:
     """`shoal bench`'s ``crowd``: 64 fish, with the suite's seed."""
-    progress.step("64 routes with 3 other plans, then with 63", n=0)
+    progress.step("64 routes, each with 3 other plans and with 63", n=0)
     few, many = compare(FISH, opts.seed)
     progress.step(n=1)
     table = Table("crowd", f"Planning one route on 64 x 64 in a ring of {FISH} crossing fish (ms)",
