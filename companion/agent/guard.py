@@ -10,8 +10,9 @@ thread (`companion.agent.executor.guard_round`; not the fish's own thread, which
 may wait seconds for a mission start or its turn on a loaded interpreter)
 predicts, for every vehicle that swims, its closest approach to every
 fish near it from where both are and how they swim, straight on (the other's
-pose moved on from when it was taken), over the time its stop takes and
-`GUARD_MARGIN_S` more (the horizon H):
+pose moved on from when it was taken), over the time its stop takes,
+`GUARD_MARGIN_S` more and, on the guard thread, the time since its last round
+(the horizon H):
 
     d(t)  = d0 + w t            d0: from this fish to the other, w = v_other - v_own
     t*    = clamp(-(d0 . w) / |w|^2, 0, H)
