@@ -221,8 +221,9 @@ def test_brake_asks_for_poshold_once_and_does_not_wait(vehicle, link):
     link.wait_heartbeat(5.0)
     vehicle.custom_mode = MODE_AUTO
     link.brake()  # returns at once: the guard thread must not wait for the vehicle
-    until(lambda: vehicle.custom_mode == MODE_POSHOLD, what="POSHOLD")
-    link.set_mode(MODE_AUTO)  # the ack of the brake, unread, does not answer a later command
+    # heard in a HEARTBEAT: the vehicle sent the brake's ACK before it, so the link has read that too
+    until(lambda: link.state.heartbeat.custom_mode == MODE_POSHOLD, what="POSHOLD")
+    link.set_mode(MODE_AUTO)  # the ack of the brake, read and unclaimed, does not answer a later command
     assert vehicle.custom_mode == MODE_AUTO
 
 
