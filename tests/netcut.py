@@ -48,8 +48,14 @@ class Relay:
                 client.close()
                 continue
             upstream.settimeout(None)
-            with self._lock:
-                self._open += [client, upstream]
+            with self._lock:  # a cut made while the upstream was connecting refuses this one too
+                refuse = self._cut or self._closed
+                if not refuse:
+                    self._open += [client, upstream]
+            if refuse:
+                _close(client)
+                _close(upstream)
+                continue
             for a, b in ((client, upstream), (upstream, client)):
                 threading.Thread(target=_pipe, args=(a, b), daemon=True).start()
 

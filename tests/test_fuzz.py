@@ -350,12 +350,14 @@ def test_link_survives_the_corpus_counts_rejections_and_keeps_a_sane_state(corpu
             # pymavlink's connection reads a few bytes at a time and resynchronises differently from the
             # reference parser, so the counts are compared by order of magnitude, not exactly
             until(lambda: lk.stats()["foreign_system"] >= foreign // 2, timeout_s=60, what="foreign messages")
+            # the reader may still be behind the sender on a loaded machine: the counts are read once it
+            # has read as far as the reference parser's garbage goes
+            until(lambda: lk.stats()["bad_data"] >= bad, timeout_s=60, what=f"{bad} BAD_DATA counted")
             lk.wait_position(5.0)
             s = lk.state
             stats = lk.stats()
             assert stats["handler_errors"] == 0
             assert foreign // 2 <= stats["foreign_system"] <= foreign
-            assert stats["bad_data"] >= bad
             # every position, attitude, local position and home in the corpus is nonsense (off the globe or
             # non-finite), except the few whose random values happen to be sane: those are the upper bound
             assert 0 < stats["bad_values"] <= insane

@@ -15,6 +15,7 @@ from companion.mavlink import MODE_AUTO, MODE_MANUAL, MODE_POSHOLD, mavlink, mav
 from companion.mavlink.link import (
     LINK_LOST_S,
     STREAM_RATES_HZ,
+    CommandLinkLost,
     CommandRejected,
     CommandTimeout,
     LinkError,
@@ -251,6 +252,29 @@ def test_command_timeout_when_nobody_answers(vehicle, link):
     vehicle.silent.set()
     with pytest.raises(CommandTimeout, match="fish 1: no COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM after 2 attempts"):
         link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1], retries=1, timeout_s=0.2)
+
+
+def test_a_command_waiting_when_the_link_goes_lost_gives_up_then_and_not_after_its_retries(vehicle, link):
+    link.wait_heartbeat(5.0)
+    vehicle.silent.set()
+    silent_at = time.monotonic()
+    with pytest.raises(CommandLinkLost, match="fish 1: link lost while waiting for the COMMAND_ACK for MAV_CMD_DO_SET_MODE"):
+        link.command_long(mavlink.MAV_CMD_DO_SET_MODE, [1, MODE_POSHOLD], retries=20, timeout_s=1.0)
+    gave_up_after = time.monotonic() - silent_at
+    assert link.lost
+    # the loss is declared LINK_LOST_S after the last message heard; 20 retries would have taken 21 s
+    assert LINK_LOST_S - 0.5 <= gave_up_after < LINK_LOST_S + 2.0
+
+
+def test_a_mode_change_on_a_lost_link_is_sent_once_and_not_retried(vehicle, link):
+    link.wait_heartbeat(5.0)
+    vehicle.silent.set()
+    until(lambda: link.lost, timeout_s=LINK_LOST_S + 2.0, what="the link lost")
+    c = link.counters
+    others_before = c.sent - c.heartbeats_sent  # while lost the link sends nothing but its heartbeat
+    with pytest.raises(CommandLinkLost, match="MAV_CMD_DO_SET_MODE"):
+        link.set_mode_until_accepted(MODE_POSHOLD, timeout_s=10.0)
+    assert c.sent - c.heartbeats_sent - others_before == 1
 
 
 def test_set_current_falls_back_to_mission_set_current(vehicle, link):

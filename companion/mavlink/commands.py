@@ -10,7 +10,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from companion.mavlink import AUTOPILOT_COMPONENT, mavlink
 from companion.mavlink.connection import Connection, LinkError
@@ -32,6 +32,10 @@ MODE_RETRY_S = 1.0
 
 class CommandTimeout(LinkError):
     """No COMMAND_ACK for a command after all its retries."""
+
+
+class CommandLinkLost(LinkError):
+    """The link went silent (`LINK_LOST_S`) while a command waited for its COMMAND_ACK: no answer can come."""
 
 
 class CommandRejected(LinkError):
@@ -84,13 +88,18 @@ class CommandClient:
         The connection to send on; its ``closing`` ends mode retries.
     telemetry
         The state that confirms the legacy MISSION_SET_CURRENT.
+    lost
+        Whether the link counts as lost now; a command waits no longer for an answer then
+        (`on_link_lost` wakes the one waiting when that happens).
     """
 
-    def __init__(self, name: str, endpoints: Endpoints, conn: Connection, telemetry: Telemetry) -> None:
+    def __init__(self, name: str, endpoints: Endpoints, conn: Connection, telemetry: Telemetry,
+                 lost: Callable[[], bool] = lambda: False) -> None:
         self.name = name
         self.endpoints = endpoints
         self._conn = conn
         self._telemetry = telemetry
+        self._lost = lost
         self._lock = threading.Lock()
         self._ack_inbox: tuple[int, queue.Queue] | None = None
 
@@ -100,12 +109,17 @@ class CommandClient:
     ) -> int:  # fmt: skip
         """Send COMMAND_LONG (resending with rising ``confirmation``) and return the COMMAND_ACK result.
 
-        MAV_RESULT_IN_PROGRESS extends the wait for the final result.
+        MAV_RESULT_IN_PROGRESS extends the wait for the final result. On a link already lost the
+        command is sent once (a vehicle that hears us but is not heard still gets it) and not waited
+        for; a wait under way ends when the link goes lost: a stop must not hold the fish's thread
+        for all its retries on a dead link while the link's loss waits to be handled.
 
         Raises
         ------
         CommandTimeout
             If no COMMAND_ACK arrives after ``retries`` resends.
+        CommandLinkLost
+            If the link is lost before an answer arrives.
         """
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
         inbox: queue.Queue = queue.Queue()
@@ -117,6 +131,9 @@ class CommandClient:
                     result = self._await_ack(inbox, timeout_s)
                     if result is not None:
                         return result
+                    if self._lost():
+                        raise CommandLinkLost(f"{self.name}: link lost while waiting for the COMMAND_ACK "
+                                              f"for {command_name(command)}")
             finally:
                 self._ack_inbox = None
         raise CommandTimeout(
@@ -138,9 +155,17 @@ class CommandClient:
         elif msg.result != mavlink.MAV_RESULT_ACCEPTED:
             log.debug("%s: %s answered %s", self.name, command_name(msg.command), mav_result_name(msg.result))
 
+    def on_link_lost(self) -> None:
+        """The link has gone silent (reader thread): wake the command waiting, if any (`command_long`)."""
+        waiting = self._ack_inbox
+        if waiting is not None:
+            waiting[1].put(None)
+
     def _await_ack(self, inbox: queue.Queue, timeout_s: float) -> int | None:
+        """The result of the COMMAND_ACK that arrives within ``timeout_s``; None without one, and at once
+        when the link is lost."""
         deadline = time.monotonic() + timeout_s
-        while True:
+        while not self._lost():
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
@@ -148,9 +173,12 @@ class CommandClient:
                 ack = inbox.get(timeout=remaining)
             except queue.Empty:
                 return None
+            if ack is None:  # `on_link_lost`
+                return None
             if ack.result != mavlink.MAV_RESULT_IN_PROGRESS:
                 return ack.result
             deadline = time.monotonic() + timeout_s
+        return None
 
     def _accepted(self, what: str, result: int) -> None:
         if result != mavlink.MAV_RESULT_ACCEPTED:
@@ -181,6 +209,8 @@ class CommandClient:
             a permanent refusal (DENIED, UNSUPPORTED).
         CommandTimeout
             If the vehicle never answered.
+        CommandLinkLost
+            At once when the link is lost (`command_long`).
         """
         deadline = time.monotonic() + timeout_s
         attempts = 0

@@ -35,6 +35,7 @@ from companion.mavlink.commands import (  # noqa: F401 - COMMAND_*, MODE_RETRY_S
     COMMAND_TIMEOUT_S,
     MODE_RETRY_S,
     CommandClient,
+    CommandLinkLost,
     CommandRejected,
     CommandTimeout,
     command_name,
@@ -83,7 +84,7 @@ from companion.mavlink.vehicle_state import (  # noqa: F401 - POSITION_STALE_S i
 __all__ = [
     "VehicleLink", "VehicleState", "Heartbeat", "GlobalPosition", "LocalPosition", "Home",
     "ObstacleReading", "LinkEvent", "FleetClock", "LinkError", "CommandRejected",
-    "CommandTimeout", "MissionUploadError", "MissionDownloadError", "UploadResult",
+    "CommandTimeout", "CommandLinkLost", "MissionUploadError", "MissionDownloadError", "UploadResult",
 ]  # fmt: skip
 
 
@@ -142,14 +143,16 @@ class VehicleLink:
         requests = ConnectRequests(sysid)
         self._telemetry = Telemetry(sysid, self.name, self.counters, self._conn.closing, requests.home_arrived,
                                     on_position)
-        self._commands = CommandClient(self.name, self.endpoints, self._conn, self._telemetry)
+        self._commands = CommandClient(self.name, self.endpoints, self._conn, self._telemetry,
+                                       lost=lambda: self._reader.lost)
         self._missions = MissionClient(self.name, self.endpoints, self._conn)
         handlers = {
             **self._telemetry.handlers(),
             **dict.fromkeys(MISSION_MESSAGES, self._missions.deliver),
             "COMMAND_ACK": self._commands.on_ack,
         }
-        self._reader = Reader(sysid, self.name, self._conn, self._telemetry, requests, self.counters, handlers)
+        self._reader = Reader(sysid, self.name, self._conn, self._telemetry, requests, self.counters, handlers,
+                              on_lost=self._commands.on_link_lost)
         self.events: queue.Queue[LinkEvent] = self._reader.events
         self.obstacles: queue.Queue[ObstacleReading] = self._telemetry.obstacles
         self.clock: FleetClock = self._telemetry.clock

@@ -12,7 +12,8 @@ The reader
 * asks for message rates (SET_MESSAGE_INTERVAL) and HOME_POSITION
   (MAV_CMD_REQUEST_MESSAGE) when the vehicle is first heard and again when the
   link comes back after `LINK_LOST_S` of silence;
-* puts `LinkEvent` ("connected", "lost", "back") on ``events``.
+* puts `LinkEvent` ("connected", "lost", "back") on ``events``, and on a loss
+  tells the command waiting for an answer that none will come.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import logging
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from companion.mavlink import mavlink
@@ -122,11 +124,13 @@ class Reader:
         The link's counters.
     handlers
         The handler of each message kind: ``handler(msg, now)``, called on this thread.
+    on_lost
+        Called on this thread when the link goes lost, after its event is queued.
     """
 
     def __init__(
         self, sysid: int, name: str, conn: Connection, telemetry: Telemetry, requests: ConnectRequests,
-        counters: LinkCounters, handlers,
+        counters: LinkCounters, handlers, on_lost: Callable[[], None] = lambda: None,
     ) -> None:  # fmt: skip
         self.sysid = sysid
         self.name = name
@@ -138,6 +142,7 @@ class Reader:
         self._telemetry = telemetry
         self._requests = requests
         self._handlers = handlers
+        self._on_lost = on_lost
         self._next_heartbeat_s = 0.0
         self._thread = threading.Thread(target=self._run, name=f"mavlink-{name}", daemon=True)
 
@@ -214,6 +219,7 @@ class Reader:
             self.counters.lost += 1
             log.warning("%s: link lost (silent for %.1f s)", self.name, now - last)
             self.events.put(LinkEvent("lost", now))
+            self._on_lost()
         if now >= self._next_heartbeat_s:
             self._next_heartbeat_s = now + HEARTBEAT_PERIOD_S
             self._conn.send_quietly(_heartbeat_msg())
