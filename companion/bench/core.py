@@ -91,6 +91,7 @@ class BenchOptions:
     quick: bool = False
     trials: int = 100
     seed: int = 0
+    out: Path | None = None  # the report's directory: a benchmark keeps the files of a failed run there
 
 
 @dataclass(frozen=True)

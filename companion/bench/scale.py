@@ -15,12 +15,15 @@ max), the closest approach of two fish, and the bus bytes per second per fish
 (JSON topics, thin link). The target: every fish arrives with zero collisions
 in every run.
 
-``shoal bench --only scale`` runs it (``--quick``: one run of each).
+A run that misses the target keeps its files (the companion's and the
+emulator's logs, the summary, the plans) in ``scale-<ring>-run<n>`` next to
+the report. ``shoal bench --only scale`` runs it (``--quick``: one run of each).
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 import statistics
 import subprocess
 import sys
@@ -53,10 +56,13 @@ def run_scale(opts: BenchOptions, progress: Progress) -> BenchOutput:
         results = []
         for run in range(1, _runs(opts) + 1):
             progress.step(f"{fish} fish, run {run} of {_runs(opts)} (~{5 if fish > 48 else 3} min)", n=0)
-            report, plans, error = _one_run(name)
+            keep = None if opts.out is None else opts.out / f"scale-{name}-run{run}"
+            report, plans, error, kept = _one_run(name, keep)
             progress.step(n=1)
             results.append(report is not None and report["all_arrived"] and report["collisions"] == 0)
             table.rows.append([fish, run] + (_row(report, plans) if report is not None else [error] + [""] * 7))
+            if kept:
+                table.notes.append(f"{fish} fish, run {run}: {kept}.")
         passed = sum(results)
         targets.append(Target(f"scale: {fish} fish at speedup 1, one companion process", TARGET,
                               f"{passed} of {len(results)} runs", passed == len(results)))
@@ -67,17 +73,36 @@ def run_scale(opts: BenchOptions, progress: Progress) -> BenchOutput:
     return BenchOutput([table], targets)
 
 
-def _one_run(name: str) -> tuple[dict | None, list[dict], str]:
+def _one_run(name: str, keep: Path | None) -> tuple[dict | None, list[dict], str, str]:
+    """One ring run: its report, its plans, why it failed to run ("" if it ran), and where its files
+    were kept ("" unless it missed the target: the companion's and the emulator's logs are the
+    only account of what went wrong)."""
     with tempfile.TemporaryDirectory(prefix=f"shoal-bench-{name}-") as tmp:
         proc = subprocess.run([sys.executable, "-m", "companion.bench.fleet", "--scenario",
                                f"config/scenarios/{name}.toml", "--config", f"config/{name}.toml", "--speedup", "1",
                                "--plan-encoding", "compact", "--out", tmp], capture_output=True, text=True, check=False)
         path, plans_path = Path(tmp) / "bench-fleet.json", Path(tmp) / "plans.jsonl"
-        if not path.exists():
+        report = json.loads(path.read_text()) if path.exists() else None
+        kept = ""
+        if keep is not None and (report is None or not report["all_arrived"] or report["collisions"]):
+            kept = _keep(Path(tmp), proc, keep)
+        if report is None:
             tail = " ".join((proc.stderr or proc.stdout).strip().splitlines()[-2:])
-            return None, [], f"run failed (exit {proc.returncode}): {tail}"
+            return None, [], f"run failed (exit {proc.returncode}): {tail}", kept
         plans = [json.loads(line) for line in plans_path.open(encoding="utf-8")] if plans_path.exists() else []
-        return json.loads(path.read_text()), plans, ""
+        return report, plans, "", kept
+
+
+def _keep(tmp: Path, proc: subprocess.CompletedProcess, keep: Path) -> str:
+    """Copy a run's files and its output to ``keep``; what the page says about them."""
+    try:
+        if keep.exists():
+            shutil.rmtree(keep)
+        shutil.copytree(tmp, keep)
+        (keep / "output.txt").write_text(proc.stdout + proc.stderr, encoding="utf-8")
+    except OSError as exc:
+        return f"its files could not be kept in {keep} ({exc.strerror or exc})"
+    return f"its files (companion and emulator logs, summary, plans) are kept in {keep}"
 
 
 def _row(report: dict, plans: list[dict]) -> list:

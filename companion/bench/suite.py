@@ -30,7 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 epilog="shoal bench NAME --help: the options of one benchmark "
                                        f"({', '.join(b.name for b in BENCHMARKS if b.main)})")
     p.add_argument("--quick", action="store_true", help="fewer trials, no 200 x 200, one scale run of each ring")
-    p.add_argument("--out", default="bench-out", help="directory for bench.md and the CSV files (default %(default)s)")
+    p.add_argument("--out", default="bench-out", help="directory for bench.md, the CSV files and the files of "
+                                                    "a scale run that missed its target (default %(default)s)")
     p.add_argument("--trials", type=int, default=None, help="maps per setting (default 100, quick 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the maps and the colonies (default 0)")
     p.add_argument("--only", nargs="*", metavar="NAME",
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"shoal bench: --only {unknown[0]!r}: no such benchmark (have {', '.join(BY_NAME)})",
               file=sys.stderr)
         return 2
-    opts = BenchOptions(quick=args.quick, trials=trials, seed=args.seed)
+    opts = BenchOptions(quick=args.quick, trials=trials, seed=args.seed, out=Path(args.out))
     chosen = [BY_NAME[n] for n in (args.only or BY_NAME)]
     info = machine_info()
     t0 = time.monotonic()
