@@ -43,6 +43,15 @@ _RECORDS: queue.SimpleQueue = queue.SimpleQueue()  # log records on their way to
 GUARD_REPORT_S = 30.0
 
 
+def warm_kernels() -> None:
+    """Compile every numba kernel a companion runs, or load it from numba's cache on disk: before the
+    companion says it is ready, not at the first fish's first plan or ping."""
+    plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)
+    rays.warm_up()
+    conflict.warm_up()
+    guard.warm_up()
+
+
 class Companion:
     """The daemon process: a Zenoh session, the fleet state, one agent per configured fish."""
 
@@ -50,7 +59,7 @@ class Companion:
         """``priorities``: of the whole fleet, when ``cfg`` is a ``--fish`` selection of it."""
         self.cfg = cfg
         chart = cfg.chart_grid()  # checked against the grid by load_fleet
-        plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # load the numba kernels now
+        warm_kernels()
         if priorities is None:
             priorities = {f.id: f.priority for f in cfg.fish}
         self.fleet_state = FleetState(priorities, cfg.companion.release_after_s)
@@ -235,9 +244,6 @@ def _serve(args) -> int:
         return 2
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: comp.stop.set())
-    rays.warm_up()  # not at the first fish's first ping
-    conflict.warm_up()
-    guard.warm_up()
     # What is made by now (modules, compiled kernels, the config) lives as long as the process: frozen,
     # a full collection does not scan it. In a 64-fish companion full collections scanned 100,000 such
     # objects of 160,000 and took 120 to 300 ms, every fish's thread waiting meanwhile.

@@ -53,6 +53,7 @@ from companion import bus as busmod
 from companion import compact
 from companion.bench.core import TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target
 from companion.config import ConfigError, load_fleet
+from companion.daemon import warm_kernels
 from companion.launch import COMPANION_READY, Launch, free_base, free_port
 
 DEFAULT_SCENARIO = "config/scenarios/fleet16.toml"
@@ -252,6 +253,10 @@ def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], proc
 
     procs.emulator(args.scenario, speedup=args.speedup, base_port=base, summary=out / "sitl-summary.json",
                    truth_log=out / "sitl-log.jsonl", log_path=out / "sitl.log")
+    if len(companions) > 1:
+        # the kernels are compiled here once and cached on disk for the companions to load: on a fresh
+        # install 16 companions compiling them at once on two cores were not ready within a minute
+        warm_kernels()
     # all companions start at once, then each is waited for: they start up side by side
     started = [procs.companion(path, fish=group or (), log_path=log_path, name=log_path.stem, ready=None)
                for path, group, log_path in companions]
