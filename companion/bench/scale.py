@@ -59,7 +59,7 @@ def run_scale(opts: BenchOptions, progress: Progress) -> BenchOutput:
             keep = None if opts.out is None else opts.out / f"scale-{name}-run{run}"
             report, plans, error, kept = _one_run(name, keep)
             progress.step(n=1)
-            results.append(report is not None and report["all_arrived"] and report["collisions"] == 0)
+            results.append(_met(report))
             table.rows.append([fish, run] + (_row(report, plans) if report is not None else [error] + [""] * 7))
             if kept:
                 table.notes.append(f"{fish} fish, run {run}: {kept}.")
@@ -84,13 +84,18 @@ def _one_run(name: str, keep: Path | None) -> tuple[dict | None, list[dict], str
         path, plans_path = Path(tmp) / "bench-fleet.json", Path(tmp) / "plans.jsonl"
         report = json.loads(path.read_text()) if path.exists() else None
         kept = ""
-        if keep is not None and (report is None or not report["all_arrived"] or report["collisions"]):
+        if keep is not None and not _met(report):
             kept = _keep(Path(tmp), proc, keep)
         if report is None:
             tail = " ".join((proc.stderr or proc.stdout).strip().splitlines()[-2:])
             return None, [], f"run failed (exit {proc.returncode}): {tail}", kept
         plans = [json.loads(line) for line in plans_path.open(encoding="utf-8")] if plans_path.exists() else []
         return report, plans, "", kept
+
+
+def _met(report: dict | None) -> bool:
+    """Whether a run met the target: it ran, every fish arrived, no collision."""
+    return report is not None and report["all_arrived"] and report["collisions"] == 0
 
 
 def _keep(tmp: Path, proc: subprocess.CompletedProcess, keep: Path) -> str:
