@@ -94,6 +94,9 @@ class Fish:
             return ev.Planned(self.view(), action.start, r.result, r.round_moving)
         if isinstance(action, ev.Upload):
             return ev.Uploaded(self.view(), UploadResult(True, None, 0.01, 0))
+        if isinstance(action, ev.PrepareStart):
+            self.armed = True
+            return ev.StartPrepared(self.view(), None)
         if isinstance(action, ev.StartMission):
             self.mode = MODE_AUTO
             return ev.MissionStarted(self.view(), None, action.set_auto)
@@ -140,16 +143,17 @@ def took(f: Fish, plan_s: float, upload_s: float, start_s: float) -> None:
 def test_the_first_plan_is_planned_uploaded_started_and_published(tmp_path):
     f = Fish(tmp_path)
     done = f.set_off()
-    assert kinds(done) == ["PlanRoute", "Upload", "StartMission", "PublishPlan", "PublishStatus"]
-    start = done[2]
-    assert (start.arm, start.set_auto) == (True, True)
-    plan = done[3].plan
+    # the first AUTO on a link may be refused for a while (no position estimate): the route goes out
+    # once it is accepted
+    assert kinds(done) == ["PlanRoute", "Upload", "PrepareStart", "StartMission", "PublishPlan", "PublishStatus"]
+    assert (done[2].arm, done[3].set_auto) == (True, True)
+    plan = done[4].plan
     assert (plan.fish, plan.seq, plan.status, plan.goal) == (1, 101, "planned", (0, 9))
     assert [(w.row, w.col) for w in plan.waypoints] == [(0, 0), (0, 9)]
     # from the cell centre due east: ten cells, one every 1.25 s
     assert plan.cells == tuple((0, c) for c in range(10))
     assert plan.times == pytest.approx([T0 + 1.25 * c for c in range(10)])
-    assert f.core.state == FishState.RUNNING and done[4].state == "running"
+    assert f.core.state == FishState.RUNNING and done[5].state == "running"
     assert f.fleet.latest_plan(1) == plan
 
 
@@ -165,7 +169,8 @@ def test_a_fish_that_passed_waypoints_before_the_start_was_acknowledged_publishe
     f.run(f.handle(ev.PositionValid))
     (route,) = f.handle(ev.ClockTick)
     (upload,) = f.core.handle(f.outcome(route))
-    (start,) = f.core.handle(f.outcome(upload))
+    (prepare,) = f.core.handle(f.outcome(upload))
+    (start,) = f.core.handle(f.outcome(prepare))
     assert f.core.voyage.pending.waypoints == [(8, 3), (8, 5), (0, 9)]  # items 1, 2, 3
     # on a slow link the vehicle swam the mission for seconds before the last acknowledgement came:
     # it is now a quarter of the way from (8, 5) to (0, 9), item 3 current (1, 2: it says it is not)
@@ -204,8 +209,9 @@ def test_an_obstacle_close_ahead_stops_the_fish_which_watches_before_it_replans(
     assert f.run(f.handle(ev.ClockTick)) == []  # still watching (1.5 s from the stop): no replan
     f.t = 2.6
     done = f.run(f.handle(ev.ClockTick))
-    assert kinds(done) == ["PlanRoute", "Upload", "StartMission", "PublishPlan", "PublishStatus"]
-    assert done[0].start == (0, 1) and done[2].set_auto  # AUTO again after the stop
+    # the route goes out before AUTO sets the fish off
+    assert kinds(done) == ["PlanRoute", "Upload", "PrepareStart", "PublishPlan", "StartMission", "PublishStatus"]
+    assert done[0].start == (0, 1) and done[4].set_auto  # AUTO again after the stop
     assert done[3].plan.start == (0, 1) and not f.core.mem.stopped
     assert not {(0, 2), (0, 3)} & {(w.row, w.col) for w in done[3].plan.waypoints}
 
@@ -383,6 +389,37 @@ def test_a_fish_that_stopped_on_the_new_way_during_the_upload_keeps_the_fish_fro
     assert f.core.mem.replan.reason.startswith("after the upload") and f.core.mem.replan.urgent_at == -math.inf
 
 
+def stopped_and_uploaded(tmp_path) -> tuple[Fish, ev.PrepareStart]:
+    """Fish 2 set off once (AUTO accepted on its link), stopped, replanned: its start's first step."""
+    f = fish_2_after_fish_1(tmp_path)
+    f.run(f.core.voyage.stop_and_hold(f.view(), "test", FishState.HOLDING))
+    assert f.core.mem.stopped
+    _, upload = replan_to_upload(f)
+    (prepare,) = f.core.handle(f.outcome(upload))  # the first leg is clear at the upload's end
+    return f, prepare
+
+
+def test_a_stopped_fish_checks_its_first_leg_again_right_before_auto_sets_it_off(tmp_path):
+    f, prepare = stopped_and_uploaded(tmp_path)
+    # fish 1 stops on the new way while item 1 is made current
+    f.fleet.update_plan(Plan("t", 1, 9, T0, "holding", (2, 2), (0, 9), ((2, 2),), (T0,)))
+    assert f.core.handle(f.outcome(prepare)) == []  # no AUTO: it stays where it stopped
+    assert f.core.mem.replan.reason.startswith("after the upload, the first leg runs into vertex conflict with fish 1 "
+                                               "at [2, 2]")
+    assert f.fleet.latest_plan(2).status == "holding"
+
+
+def test_a_stopped_fish_announces_its_route_before_auto_and_holds_again_when_auto_fails(tmp_path):
+    f, prepare = stopped_and_uploaded(tmp_path)
+    announce, start = f.core.handle(f.outcome(prepare))
+    assert (type(announce), announce.plan.status, start.set_auto) == (ev.PublishPlan, "planned", True)
+    assert f.core.plan == announce.plan  # the fleet hears of the route before the fish moves
+    done = f.run(f.core.handle(ev.MissionStarted(f.view(), "DO_SET_MODE refused: FAILED", False, "AUTO")))
+    (held,) = [a.plan for a in done if isinstance(a, ev.PublishPlan)]
+    assert (held.status, held.cells, held.seq) == ("holding", ((2, 0),), announce.plan.seq + 1)
+    assert f.core.mem.stopped and f.core.mem.replan.reason == "mission start failed"
+
+
 def test_after_the_upload_a_plan_the_route_was_made_round_does_not_keep_the_fish_from_starting(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
     crossing = Plan("t", 1, 7, T0, "planned", (0, 4), (9, 4), tuple((r, 4) for r in range(10)),
@@ -391,7 +428,7 @@ def test_after_the_upload_a_plan_the_route_was_made_round_does_not_keep_the_fish
     route, upload = replan_to_upload(f)  # this test's A* runs into the crossing anyway
     assert route.respected == (crossing,)
     f.t = 0.4
-    assert kinds(f.core.handle(f.outcome(upload))) == ["StartMission"]  # the check after setting off replans
+    assert kinds(f.core.handle(f.outcome(upload))) == ["PrepareStart"]  # the check after setting off replans
 
 
 def test_a_fish_that_stops_farther_on_than_the_cells_it_held_holds_where_it_really_stopped(tmp_path):
@@ -519,7 +556,7 @@ def test_what_was_asked_about_the_route_left_is_dropped_when_the_new_one_sets_of
     f.core.mem.replan.request("off path by 1.2 m at [2, 0]", f.view().mono_s)  # of the route it swims
     assert f.core.mem.replan.due is not None
     done = f.run(f.core.handle(f.outcome(route)))
-    assert kinds(done)[:3] == ["Upload", "StartMission", "PublishPlan"]
+    assert kinds(done)[:4] == ["Upload", "PrepareStart", "PublishPlan", "StartMission"]
     assert f.core.mem.replan.due is None and f.core.voyage.working is None
 
 
@@ -620,7 +657,7 @@ def test_a_fish_that_will_have_swum_off_the_clear_way_by_the_time_it_starts_stop
     assert [tuple(w) for w in f.core.voyage.pending.waypoints] == [(0, 9)]
     done = f.core.handle(f.outcome(upload))
     if starts:  # ... but a start that takes no time sets off from (0.5, 0.5), in the clear
-        assert kinds(done) == ["StartMission"]
+        assert kinds(done) == ["PrepareStart"]
         return
     # ... from where the line to [0, 9] crosses [1, 2]
     assert done == [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
@@ -664,7 +701,7 @@ def test_a_stopped_fish_by_a_wall_sets_off_back_to_its_cell_centre(tmp_path):
     # touch the wall from there), and the fish is in that cell: it sets off, it does not stop and
     # replan the same plan again and again
     assert f.core.voyage.pending.via_start and tuple(f.core.voyage.pending.waypoints[0]) == (0, 4)
-    assert kinds(f.core.handle(f.outcome(upload))) == ["StartMission"]
+    assert kinds(f.core.handle(f.outcome(upload))) == ["PrepareStart"]
 
 
 def test_link_lost_and_back(tmp_path):
@@ -838,7 +875,7 @@ def test_a_fence_across_the_route_is_charted_shared_and_planned_round(tmp_path):
     assert f.core.mem.replan.due is not None
     f.t, f.rc = 0.7, (0.5, 0.5 + 0.7 * 0.8)  # on schedule
     done = f.run(f.handle(ev.ClockTick))
-    assert kinds(done) == ["PlanRoute", "Upload", "StartMission", "PublishPlan", "PublishStatus"]
+    assert kinds(done) == ["PlanRoute", "Upload", "PrepareStart", "PublishPlan", "StartMission", "PublishStatus"]
     plan = done[3].plan
     assert plan.cells[-1] == (0, 9)
     # the waypoint legs, sampled every 1/100 cell, keep out of the fenced square (rows 0..2, columns 4..6)
@@ -929,7 +966,7 @@ def test_after_the_upload_a_conflict_where_the_fish_stands_does_not_keep_it_from
     f.fleet.update_plan(Plan("t", 1, 9, T0, "planned", (1, 0), (3, 0), ((1, 0), (2, 0), (3, 0)),
                              (T0, T0 + 0.2, T0 + 1.45)))
     f.t = 0.4
-    assert kinds(f.core.handle(f.outcome(upload))) == ["StartMission"]
+    assert kinds(f.core.handle(f.outcome(upload))) == ["PrepareStart"]
 
 
 def test_a_tick_takes_the_latest_pose_and_plan_of_each_fish_and_every_report_in_order():

@@ -124,7 +124,7 @@ def test_a_route_does_not_set_off_into_a_fish_next_to_it_and_is_planned_again(tm
     assert f.core.mem.replan.due == pytest.approx(101.0)
     f.t = 1.0
     put_pose(f, 1, (0.5, 1.2), 0.0, 0.0)  # gone two rows north
-    assert kinds(f.run(f.handle(ev.ClockTick)))[:3] == ["PlanRoute", "Upload", "StartMission"]
+    assert kinds(f.run(f.handle(ev.ClockTick)))[:4] == ["PlanRoute", "Upload", "PrepareStart", "StartMission"]
     assert math.isclose(f.core.guard.horizon_s(f.view()), 1.0)
 
 
@@ -136,10 +136,10 @@ def test_a_route_is_planned_off_the_cells_right_next_to_a_fish_standing_still(tm
     put_pose(f, 1, (2.9, 3.5), 0.0, 0.0)  # standing near the south edge of [2, 3], on fish 2's row
     put_pose(f, 3, (2.5, 6.5), 0.0, -0.8)  # another coming along the row: its plan says where it goes
     done = f.run(f.handle(ev.ClockTick))
-    assert kinds(done)[:3] == ["PlanRoute", "Upload", "StartMission"]
+    assert kinds(done)[:5] == ["PlanRoute", "Upload", "PrepareStart", "StartMission", "PublishPlan"]
     # [2, 3]'s centre is 0.4 cells from fish 1, [3, 3]'s 0.6; [2, 2]'s and [2, 4]'s 1.08
     assert done[0].keep_off == {(2, 3), (3, 3)}
-    track = done[3].plan.cells
+    track = done[4].plan.cells
     assert (2, 2) in track and (2, 3) not in track and (3, 3) not in track
 
 

@@ -95,7 +95,8 @@ class FishCore:
             ev.MissionDownloaded: self._on_mission_downloaded, ev.LinkCheck: self._on_link_check,
             ev.SonarReadings: h.on_sonar, ev.ObstaclesHeard: h.on_obstacles_heard, ev.PlanHeard: h.on_plan_heard,
             ev.ClockTick: self._on_clock, ev.PeriodicTick: self._on_periodic,
-            ev.Planned: v.on_planned, ev.Uploaded: v.on_uploaded, ev.MissionStarted: self._on_started,
+            ev.Planned: v.on_planned, ev.Uploaded: v.on_uploaded, ev.StartPrepared: self._on_prepared,
+            ev.MissionStarted: self._on_started,
             ev.Stopped: v.on_stopped, ev.FenceDownloaded: self.geofence.on_downloaded,
             ev.ConnectWaiting: self.diagnostics.on_connect_waiting,
             ev.BusCheck: self.buswatch.on_bus_check, ev.PoseHeard: self._on_pose_heard,
@@ -120,7 +121,8 @@ class FishCore:
 
     def _on_heartbeat(self, e: ev.HeartbeatHeard) -> list:
         self.mem.log.info("connected: heartbeat from sysid %d", self.mem.fish.id)
-        self.voyage.working = None  # a new link: nothing under way on the one before comes back
+        # a new link: nothing under way on the one before comes back, and a rebooted vehicle may refuse AUTO
+        self.voyage.working, self.voyage.auto_accepted = None, False
         self.diagnostics.connected("heartbeat")
         return self.mem.set_state(e.view, FishState.WAITING_POSITION, "waiting for a valid position and home")
 
@@ -139,6 +141,11 @@ class FishCore:
 
     def _on_pose_heard(self, e: ev.PoseHeard) -> list:
         return self.hazards.on_pose_heard(e) + self.clockwatch.on_pose_heard(e)
+
+    def _on_prepared(self, e: ev.StartPrepared) -> list:
+        if e.error is not None:
+            self.diagnostics.on_start_failed(e)
+        return self.voyage.on_prepared(e)
 
     def _on_started(self, e: ev.MissionStarted) -> list:
         """The new route set off: what was asked about the one before while it was made is moot; the new

@@ -94,7 +94,7 @@ class Diagnostics:
         """The phase is over: a new episode of it is reported again."""
         self.reported.discard(phase)
 
-    def on_start_failed(self, e: ev.MissionStarted) -> None:
+    def on_start_failed(self, e: ev.StartPrepared | ev.MissionStarted) -> None:
         """A mission start that failed: AUTO refused is reported once until it is accepted, other steps always."""
         if e.failed_step != "AUTO":
             self.mem.log.error("could not start the mission (%s): %s", e.failed_step or "start", e.error)

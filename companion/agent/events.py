@@ -160,10 +160,21 @@ class Uploaded:
 
 
 @dataclass(frozen=True)
+class StartPrepared:
+    """Outcome of `PrepareStart`; ``failed_step``: "arm" or "current item" when it failed (with
+    ``error``); ``elapsed_s``: wall seconds it took."""
+
+    view: VehicleView
+    error: str | None
+    failed_step: str = ""
+    elapsed_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class MissionStarted:
     """Outcome of `StartMission`; ``auto_set``: AUTO was accepted (the fish is no longer stopped);
-    ``failed_step``: which of "arm", "current item", "AUTO", "mission start" failed (with ``error``);
-    ``elapsed_s``: wall seconds it took."""
+    ``failed_step``: "AUTO" or "mission start" when it failed (with ``error``); ``elapsed_s``: wall
+    seconds it took."""
 
     view: VehicleView
     error: str | None
@@ -241,11 +252,17 @@ class Upload:
 
 
 @dataclass(frozen=True)
-class StartMission:
-    """Arm if asked, set the current item to 1, AUTO (retried until ``auto_by``, monotonic) if asked,
-    and start the mission (-> `MissionStarted`)."""
+class PrepareStart:
+    """Arm if asked and make item 1 current (-> `StartPrepared`): nothing that sets a stopped fish off."""
 
     arm: bool
+
+
+@dataclass(frozen=True)
+class StartMission:
+    """AUTO (retried until ``auto_by``, monotonic) if asked, and start the mission (-> `MissionStarted`):
+    a stopped fish sets off when AUTO is accepted."""
+
     set_auto: bool
     auto_by: float
 

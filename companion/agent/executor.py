@@ -74,7 +74,8 @@ class FishAgent:
         self._job: Job | None = None  # the planning or upload under way
         self._tripped: tuple[str, float] | None = None  # (why, monotonic s) from the guard thread, for `step`
         self._do = {
-            ev.Stop: self._stop, ev.StartMission: self._start_mission, ev.DownloadMission: self._download,
+            ev.Stop: self._stop, ev.PrepareStart: self._prepare_start, ev.StartMission: self._start_mission,
+            ev.DownloadMission: self._download,
             ev.DownloadFence: self._download_fence,
             ev.PublishPlan: self._publish_plan, ev.PublishPose: self._publish_pose,
             ev.PublishObstacles: self._publish_obstacles, ev.PublishStatus: self._publish_status,
@@ -230,17 +231,24 @@ class FishAgent:
         link, items = self.link, list(a.items)
         return (lambda: link.upload_mission(items)), lambda result: ev.Uploaded(self.view(), result)
 
-    def _start_mission(self, a: ev.StartMission) -> ev.MissionStarted:
+    def _prepare_start(self, a: ev.PrepareStart) -> ev.StartPrepared:
         began = time.monotonic()
-        auto_set = False
         step = "arm"
         try:
             if a.arm:
                 self.link.arm()
             step = "current item"
             self.link.set_current(1)
+        except LinkError as exc:  # CommandRejected and CommandTimeout too
+            return ev.StartPrepared(self.view(), str(exc), step, time.monotonic() - began)
+        return ev.StartPrepared(self.view(), None, "", time.monotonic() - began)
+
+    def _start_mission(self, a: ev.StartMission) -> ev.MissionStarted:
+        began = time.monotonic()
+        auto_set = False
+        step = "AUTO"
+        try:
             if a.set_auto:
-                step = "AUTO"
                 self.link.set_mode_until_accepted(MODE_AUTO, a.auto_by - time.monotonic())
                 auto_set = True
             step = "mission start"

@@ -91,6 +91,7 @@ class FishMemory:
         (other fish drop a plan whose seq is not above the one they hold)."""
         self.fish = fish
         self.spec = cfg.grid
+        self.fleet_name = cfg.fleet
         self.goal: Cell = fish.goal
         self.log = FishLog(log, {"fish": fish.id})
         self.sec_per_cell = self.spec.cell_m / fish.speed_mps
@@ -130,6 +131,17 @@ class FishMemory:
         """The cells the fish stands in: its own and those within `TRACK_HALFWIDTH_CELLS` of where it is
         (it may be anywhere in its cell), on the grid."""
         return {c for c in cells_near(self.position(view), TRACK_HALFWIDTH_CELLS) if self.spec.contains(c)}
+
+    def coasting(self, view: ev.VehicleView) -> set[Cell]:
+        """The cells of its moving plan a running fish still swims while a stop takes effect (`stop_s`;
+        on a lossy link, seconds)."""
+        plan = self.plan
+        if plan is None or not plan.moving or self.stopped:
+            return set()
+        # a cell more: the fish is anywhere in its cell, and the band reaches past where it stops
+        coast_s = self.stop_s() * view.clock_rate + self.sec_per_cell
+        k = nearest_index(self.cell(view), plan.cells)
+        return {c for c, t in zip(plan.cells[k:], plan.times[k:]) if t - plan.times[k] <= coast_s}
 
     def beyond_here(self, view: ev.VehicleView, plan: bus.Plan) -> bus.Plan:
         """``plan`` from its first cell that is not one the fish stands in (`cells_here`), or its last cell."""

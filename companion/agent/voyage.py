@@ -32,7 +32,7 @@ from companion.mavlink import MODE_AUTO
 from companion.mavlink.mission import MissionItem, waypoint_items
 from companion.planner import PlanResult
 from companion.schedule import Schedule
-from companion.track import (TRACK_HALFWIDTH_CELLS, along_route, hold_times, nearest_index, stops, timed_track,
+from companion.track import (TRACK_HALFWIDTH_CELLS, along_route, hold_times, stops, timed_track,
                              waypoint_times)
 from companion.world import WorldView
 
@@ -56,6 +56,10 @@ class Voyage:
         self.working: str | None = None  # "planning" or "uploading" while a replan is under way
         self.planned_at = 0.0  # fleet time the route under way was planned from (`FishCore`)
         self.began = 0.0  # monotonic s the replan under way was decided (`FishMemory.setting_off_s`)
+        self.prepared_s = 0.0  # wall s the start's first step took (`on_prepared`)
+        self.auto_accepted = False  # AUTO was accepted on this link
+        self.announced = False  # the route under way went out before AUTO (`on_prepared`)
+        self.set_off: tuple[Point, float] = ((0.0, 0.0), 0.0)  # where the route under way set off, how late (s)
 
     def start_replan(self, view: ev.VehicleView, reason: str, urgent: bool) -> list:
         """Plan from the current cell; a non-urgent replan waits while the rate limit is reached."""
@@ -125,7 +129,7 @@ class Voyage:
                      # or will be, the straight line to the next waypoint would touch a blocked cell or
                      # another fish's cells
                      or not _clear_to(self.mem, blocked, view, result.waypoints[1], upload_s)
-                     or self._first_leg_conflict(view, result, origin) is not None)
+                     or _first_leg_conflict(self.mem, self.fleet, view, result, origin) is not None)
         stop = []
         if via_start and not _clear_to(self.mem, blocked, view, result.waypoints[0], upload_s):
             # nor is the way back through the start cell's centre: it stops before it gets the mission
@@ -139,29 +143,6 @@ class Voyage:
         self.working = "uploading"
         return stop + [ev.Upload(tuple(items))]
 
-    def _first_leg_conflict(self, view: ev.VehicleView, result: PlanResult, origin: Point, via_start: bool = False,
-                            new_only: bool = False):
-        """The conflict, if any, of the way from ``origin`` to the second waypoint (through the first one's
-        centre with ``via_start``) with the plans this fish respects now (the planner kept clear the
-        line from the start cell's centre, round the plans it was given); ``new_only``: with those
-        that came since it planned."""
-        first, last = waypoint_times(result.cells, result.times, result.waypoints, view.fleet_s, self.mem.sec_per_cell)
-        cells, times = timed_track(stops(result.waypoints, first, last, origin, via_start))
-        # a conflict in the cells the fish stands in is there whether it starts or not (the other fish
-        # plans round its hold): counting it would only make it replan into the same one again
-        mine = self.mem.beyond_here(view, bus.Plan(self.cfg.fleet, self.mem.fish.id, 0, view.fleet_s, bus.MOVING,
-                                                   cells[0], self.mem.goal, tuple(cells), tuple(times)))
-        arrive = first[result.waypoints[1]]
-        respected = self.fleet.plans_to_respect(self.mem.fish.id, view.mono_s, commit_until=self.mem.commit_until(view.fleet_s))
-        known = self.mem.planned_round or {}
-        for other in respected:
-            if new_only and known.get(str(other.fish)) == other.seq:
-                continue
-            c = first_conflict(mine, other, check_margin(self.mem.margin_s))
-            if c is not None and c.t <= arrive:
-                return c
-        return None
-
     def on_uploaded(self, e: ev.Uploaded) -> list:
         if self._given_up("started"):
             return []
@@ -173,48 +154,79 @@ class Voyage:
             self.mem.replan.request("upload failed", e.view.mono_s + 1.0, urgent_at=-math.inf if self.mem.stopped else math.inf)
             return []
         self.mem.log.info("uploaded %d items in %.0f ms (%d retries)", len(pending.items), up.elapsed_s * 1e3, up.retries)
-        if not _clear_to(self.mem, self.world.blocked, e.view, pending.waypoints[0], self.mem.took["start"]):
+        # a moving fish in AUTO swims the new mission already: it stops now if it must
+        held = self._held_back(e.view)
+        return held if held is not None else [ev.PrepareStart(arm=self.cfg.companion.arm and not e.view.state.armed)]
+
+    def on_prepared(self, e: ev.StartPrepared) -> list:
+        """Armed, item 1 current: the checks of the upload's end once more, right before AUTO sets a stopped
+        fish off (on a loaded machine a fish stopped on the first leg in the second between), and the
+        route goes out before AUTO, as a hold goes out before the stop: a fish that set off while the fleet
+        still saw it hold was run into by one that planned round the hold."""
+        self.prepared_s = e.elapsed_s
+        if e.error is not None:
+            self.mem.replan.request("mission start failed", e.view.mono_s + 1.0,
+                                    urgent_at=-math.inf if self.mem.stopped else math.inf)
+            return []
+        held = self._held_back(e.view)
+        if held is not None:
+            return held
+        set_auto = e.view.state.custom_mode != MODE_AUTO or self.mem.stopped
+        # ArduSub refuses AUTO until its position estimate is ready, for as long as `auto_timeout_s` at the
+        # first start: a route published before then could stand for a fish that waits all that time
+        self.announced = not set_auto or self.auto_accepted
+        actions = self._set_off_now(e.view) if self.announced else []
+        return actions + [ev.StartMission(set_auto, e.view.mono_s + self.cfg.companion.auto_timeout_s)]
+
+    def _held_back(self, view: ev.VehicleView) -> list | None:
+        """None when the fish may set off on the uploaded route now; else what it does instead."""
+        pending = self.pending
+        if not _clear_to(self.mem, self.world.blocked, view, pending.waypoints[0], self.mem.took["start"]):
             # the fish swam on during the upload and the new first segment is no longer clear from there,
             # or will not be from where the start finds it: starting the mission would take it through a
             # blocked cell, so it stops and plans from here (on a loaded machine at a high speedup fish
             # set off seconds after planning)
-            self.mem.replan.request("moved during the upload", e.view.mono_s, urgent_at=-math.inf, delay_s=0.0)
+            self.mem.replan.request("moved during the upload", view.mono_s, urgent_at=-math.inf, delay_s=0.0)
             return [ev.Stop("moved during the upload: the way to the first waypoint is no longer clear", 0.0)]
-        c = self._first_leg_conflict(e.view, pending.result, self.mem.position(e.view), pending.via_start,
-                                     new_only=not self.mem.stopped)
+        c = _first_leg_conflict(self.mem, self.fleet, view, pending.result, self.mem.position(view), pending.via_start,
+                                new_only=not self.mem.stopped)
         if c is not None:
             # the fleet changed during a slow upload (a fish stopped on the new way, a new plan crosses
             # it): starting would take this fish into it before the next check could stop it. A stopped
             # fish waits anyway, and checks every plan. A moving one set off late only shifts its times
             # into the plans it planned round, which the check after setting off replans for under way;
             # stopping it for those too would keep a fish in a crowd replanning
-            self.mem.replan.request(f"after the upload, the first leg runs into {c}", e.view.mono_s,
+            self.mem.replan.request(f"after the upload, the first leg runs into {c}", view.mono_s,
                                     urgent_at=-math.inf, delay_s=0.0)
             return [] if self.mem.stopped else [ev.Stop(f"after the upload, the first leg runs into {c}", 0.0)]
-        if (held := self.guard.hold_start(e.view, centre(pending.waypoints[0]))) is not None:
-            return held  # a fish next to its first leg (`Guard`)
-        st = e.view.state
-        return [ev.StartMission(arm=self.cfg.companion.arm and not st.armed,
-                                set_auto=st.custom_mode != MODE_AUTO or self.mem.stopped,
-                                auto_by=e.view.mono_s + self.cfg.companion.auto_timeout_s)]
+        return self.guard.hold_start(view, centre(pending.waypoints[0]))  # a fish next to its first leg (`Guard`)
 
     def on_started(self, e: ev.MissionStarted) -> list:
-        self.mem.took["start"] = e.elapsed_s
+        self.mem.took["start"] = self.prepared_s + e.elapsed_s
         if e.auto_set:
             self.mem.stopped = False
+            self.auto_accepted = True
+        view = e.view
         if e.error is not None:  # CommandRejected and CommandTimeout too (logged by `Diagnostics`)
-            self.mem.replan.request("mission start failed", e.view.mono_s + 1.0,
-                                urgent_at=-math.inf if self.mem.stopped else math.inf)
-            return []
-        view, pending = e.view, self.pending
+            self.mem.replan.request("mission start failed", view.mono_s + 1.0,
+                                    urgent_at=-math.inf if self.mem.stopped else math.inf)
+            # the route went out, and the fish did not set off: the fleet must see it stand again
+            return self._still(view, "holding", self.mem.cell(view)) if self.announced and self.mem.stopped else []
         self.mem.set_off_took.append(view.mono_s - self.began)
-        origin = self.mem.position(view)
-        result, swum, late = _set_off(view, pending, origin, self.mem.sec_per_cell)
-        actions = self._adopt(view, result, swum, len(pending.items) - 1)
+        # announced: `FishCore`'s schedule check re-times the route if AUTO took long
+        actions = [] if self.announced else self._set_off_now(view)
+        origin, late = self.set_off
         actions += self.mem.set_state(view, FishState.RUNNING,
-                                      f"plan {self.mem.seq}: {len(pending.waypoints)} waypoints, {late:+.1f} s off its timing")
+                                      f"plan {self.mem.seq}: {len(self.pending.waypoints)} waypoints, {late:+.1f} s off its timing")
         self.replan_if_conflicting(view, f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:+.1f} s off its plan")
         return actions
+
+    def _set_off_now(self, view: ev.VehicleView) -> list:
+        """Adopt and publish the uploaded route as swum from where the fish is, from now."""
+        origin = self.mem.position(view)
+        result, swum, late = _set_off(view, self.pending, origin, self.mem.sec_per_cell)
+        self.set_off = (origin, late)
+        return self._adopt(view, result, swum, len(self.pending.items) - 1)
 
     def on_stopped(self, e: ev.Stopped) -> list:
         why, observe_s = e.action.why, e.action.observe_s
@@ -256,16 +268,9 @@ class Voyage:
         publishes that route as its plan (seq above the last one on the bus) and
         uploads nothing. Otherwise (no actions) it plans afresh.
         """
-        st = view.state
-        current = st.mission_current if st.mission_current is not None else 1
-        cells = [self.mem.spec.latlon_to_cell(it.lat, it.lon) for it in items[max(current, 1):]]
-        if len(items) < 2 or not cells or cells[-1] != self.mem.goal:
-            return []
-        here = self.mem.cell(view)
-        route = [here] + [c for c in cells if c != here]
-        blocked = self.world.blocked
-        if not clear_line(blocked, self.mem.position(view), route[min(1, len(route) - 1)]) or any(
-                not clear_line(blocked, centre(a), b) for a, b in zip(route[1:], route[2:])):
+        current = view.state.mission_current if view.state.mission_current is not None else 1
+        route = _resumed_route(self.mem, self.world.blocked, view, items[max(current, 1):])
+        if len(items) < 2 or route is None:
             return []
         result = PlanResult("ok", route, path_length(route), route, path_length(route), -1, [], 0.0, None,
                             {"algorithm": "resumed"}, [])
@@ -302,23 +307,12 @@ class Voyage:
         """Publish a plan that holds ``cell`` and every cell within `TRACK_HALFWIDTH_CELLS` of where the
         fish is, for good (a fish stops anywhere in its cell); ``coast``: it is being stopped, and the
         cells it swims on its track until the stop takes effect too."""
-        held = self.mem.cells_here(view) | (self._coasting(view) if coast else set())
+        held = self.mem.cells_here(view) | (self.mem.coasting(view) if coast else set())
         stamp = compact.quantized_stamp(view.fleet_s)
         plan = bus.still_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), stamp, status, cell, held,
                               self.mem.goal, self.mem.spec, self.mem.replans)
         self.mem.route = Route(plan, [], None, 0)
         return [self.mem.publish(view, plan)]
-
-    def _coasting(self, view: ev.VehicleView) -> set[Cell]:
-        """The cells of its moving plan a running fish still swims while a stop takes effect (`stop_s`;
-        on a lossy link, seconds)."""
-        plan = self.mem.plan
-        if plan is None or not plan.moving or self.mem.stopped:
-            return set()
-        # a cell more: the fish is anywhere in its cell, and the band reaches past where it stops
-        coast_s = self.mem.stop_s() * view.clock_rate + self.mem.sec_per_cell
-        k = nearest_index(self.mem.cell(view), plan.cells)
-        return {c for c, t in zip(plan.cells[k:], plan.times[k:]) if t - plan.times[k] <= coast_s}
 
     # The hold goes out before the stop: the mode change may take seconds on a slow link, and the
     # fleet must know meanwhile where the fish may come to rest; the hold again where it did follows it.
@@ -363,6 +357,44 @@ def _set_off(view: ev.VehicleView, pending: Pending, origin: Point, sec_per_cell
     late = now + math.dist(origin, planned[i][0]) * sec_per_cell - planned[i][1]
     swum = [(origin, now, now)] + [(p, a + late, d + late) for p, a, d in planned[i:]]
     return dataclasses.replace(result, waypoints=[cell_of(origin)] + list(result.waypoints[i:])), swum, late
+
+
+def _first_leg_conflict(mem: FishMemory, fleet: FleetState, view: ev.VehicleView, result: PlanResult, origin: Point,
+                        via_start: bool = False, new_only: bool = False):
+    """The conflict, if any, of the way from ``origin`` to the second waypoint (through the first one's
+    centre with ``via_start``) with the plans this fish respects now (the planner kept clear the
+    line from the start cell's centre, round the plans it was given); ``new_only``: with those
+    that came since it planned."""
+    first, last = waypoint_times(result.cells, result.times, result.waypoints, view.fleet_s, mem.sec_per_cell)
+    cells, times = timed_track(stops(result.waypoints, first, last, origin, via_start))
+    # a conflict in the cells the fish stands in is there whether it starts or not (the other fish
+    # plans round its hold): counting it would only make it replan into the same one again
+    mine = mem.beyond_here(view, bus.Plan(mem.fleet_name, mem.fish.id, 0, view.fleet_s, bus.MOVING, cells[0], mem.goal,
+                                          tuple(cells), tuple(times)))
+    arrive = first[result.waypoints[1]]
+    respected = fleet.plans_to_respect(mem.fish.id, view.mono_s, commit_until=mem.commit_until(view.fleet_s))
+    known = mem.planned_round or {}
+    for other in respected:
+        if new_only and known.get(str(other.fish)) == other.seq:
+            continue
+        c = first_conflict(mine, other, check_margin(mem.margin_s))
+        if c is not None and c.t <= arrive:
+            return c
+    return None
+
+
+def _resumed_route(mem: FishMemory, blocked, view: ev.VehicleView, ahead: list[MissionItem]) -> list[Cell] | None:
+    """The route of the mission items still ``ahead`` of the vehicle, from its cell; None unless it ends at
+    the goal and every segment of it is clear on the map."""
+    cells = [mem.spec.latlon_to_cell(it.lat, it.lon) for it in ahead]
+    if not cells or cells[-1] != mem.goal:
+        return None
+    here = mem.cell(view)
+    route = [here] + [c for c in cells if c != here]
+    if not clear_line(blocked, mem.position(view), route[min(1, len(route) - 1)]) or any(
+            not clear_line(blocked, centre(a), b) for a, b in zip(route[1:], route[2:])):
+        return None
+    return route
 
 
 def _heading_to(view: ev.VehicleView, waypoints: list[Cell], origin: Point, via_start: bool) -> int | None:
