@@ -664,6 +664,26 @@ def test_a_fish_that_will_have_swum_off_the_clear_way_by_the_time_it_starts_stop
     assert (f.core.mem.replan.reason, f.core.mem.replan.urgent_at) == ("moved during the upload", -math.inf)
 
 
+def test_a_moving_fish_whose_upload_runs_long_stops_before_the_way_to_its_first_waypoint_closes(tmp_path):
+    chart = np.zeros((10, 10), bool)
+    chart[1, 2] = True  # below row 0, along which the fish plans
+    f = Fish(tmp_path, chart=chart)
+    f.set_off()
+    f.velocity_ne = (-0.8, 0.8)  # drifting south-east
+    replan_to_upload(f)
+    assert [tuple(w) for w in f.core.voyage.pending.waypoints] == [(0, 9)] and f.core.voyage.working == "uploading"
+    f.core.mem.stops_took.append(0.25)  # a stop takes 0.25 s: 0.2 cells south-east on
+    # from (0.7, 0.7) the line to [0, 9] (a band 0.25 cells either side) passes above [1, 2]
+    assert f.run(f.handle(ev.ClockTick)) == []
+    f.t, f.rc = 0.4, (0.66, 0.66)  # clear from here, but from (0.86, 0.86) its band touches [1, 2]
+    done = f.run(f.handle(ev.ClockTick))
+    assert kinds(done) == ["PublishPlan", "Stop", "PublishStatus"]
+    assert done[1].why.startswith("the upload runs long") and done[0].plan.status == "holding"
+    # its cell, the two within 0.35 cells of it, and the next cell of its track, which it may coast into
+    assert sorted(done[0].plan.cells) == [(0, 0), (0, 1), (1, 0)]
+    assert f.core.state == FishState.HOLDING and f.core.mem.stopped
+
+
 @pytest.mark.parametrize("upload_s, rocks, goes", [(0.0, [(1, 2)], "straight on"),
                                                    (1.0, [(1, 2)], "back through its cell's centre"),
                                                    (1.0, [(1, 2), (1, 1)], "nowhere before it stops")])

@@ -253,6 +253,7 @@ class FishCore:
             actions += self._check_progress(view)
             if self.mem.state == FishState.RUNNING:
                 self.hazards.check_moving(view)
+                actions += self.voyage.watch_upload(view)
         # a fish holding for the bus replans when the bus is back (`BusWatch`)
         # one replan under way at a time: the next is taken once it has set off (or failed)
         due = self.mem.replan.take(view.mono_s, view.fleet_s) if (

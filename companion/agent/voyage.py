@@ -143,6 +143,17 @@ class Voyage:
         self.working = "uploading"
         return stop + [ev.Upload(tuple(items))]
 
+    def watch_upload(self, view: ev.VehicleView) -> list:
+        """Stop a moving fish during its upload once the way to the new mission's first item will not be
+        clear from where the stop would leave it: a vehicle in AUTO heads there the moment the upload
+        ends, before the companion hears of it (an upload that took 11 s on a loaded machine, instead of
+        the 0.6 s the route was made for, turned a fish two cells on into a rock)."""
+        if self.working != "uploading" or self.mem.stopped or _clear_to(
+                self.mem, self.world.blocked, view, self.pending.waypoints[0], self.mem.stop_s()):
+            return []
+        return self.stop_and_hold(view, "the upload runs long: the way to the new route's first waypoint will "
+                                        "not be clear by its end", FishState.HOLDING)
+
     def on_uploaded(self, e: ev.Uploaded) -> list:
         if self._given_up("started"):
             return []
