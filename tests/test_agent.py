@@ -389,6 +389,27 @@ def test_a_fish_that_stopped_on_the_new_way_during_the_upload_keeps_the_fish_fro
     assert f.core.mem.replan.reason.startswith("after the upload") and f.core.mem.replan.urgent_at == -math.inf
 
 
+def test_after_a_slow_upload_the_first_leg_is_checked_from_now_not_at_its_planned_times(tmp_path):
+    # the colony plans in time round fish 1's route (A* does not): the route's cells carry their times
+    f = Fish(tmp_path, fish_id=2, fleet_toml=FLEET.replace('algorithm = "astar"', 'algorithm = "aco"\nseed = 1'))
+    f.rc = (2.5, 0.5)
+    assert f.set_off() == []
+    f.fleet.update_plan(Plan("t", 1, 1, T0, "planned", (8, 0), (8, 9), tuple((8, c) for c in range(10)),
+                             tuple(T0 + 1.25 * c for c in range(10))))
+    f.run(f.handle(ev.ClockTick))
+    f.run(f.core.voyage.stop_and_hold(f.view(), "test", FishState.HOLDING))
+    _, upload = replan_to_upload(f)
+    result = f.core.voyage.pending.result
+    assert result.times[0] < T0 + 2.0  # to set off within a second or two
+    # the upload takes 20 s; fish 1 stops on the new way at 19 s, long after the route was to pass there
+    f.t = 20.0
+    step = result.cells[1]
+    f.fleet.update_plan(Plan("t", 1, 9, T0 + 19.0, "holding", step, (8, 9), (step,), (T0 + 19.0,)))
+    assert f.core.handle(f.outcome(upload)) == []  # stopped: it waits, and replans
+    assert f.core.mem.replan.reason.startswith(f"after the upload, the first leg runs into vertex conflict with fish 1 "
+                                               f"at {list(step)}")
+
+
 def stopped_and_uploaded(tmp_path) -> tuple[Fish, ev.PrepareStart]:
     """Fish 2 set off once (AUTO accepted on its link), stopped, replanned: its start's first step."""
     f = fish_2_after_fish_1(tmp_path)

@@ -128,6 +128,19 @@ def test_a_route_does_not_set_off_into_a_fish_next_to_it_and_is_planned_again(tm
     assert math.isclose(f.core.guard.horizon_s(f.view()), 1.0)
 
 
+def test_a_route_back_through_its_start_cells_centre_is_checked_on_to_the_next_waypoint(tmp_path):
+    f = Fish(tmp_path, fish_id=2)
+    f.rc, f.velocity_ne = (2.6, 0.5), (0.0, 0.0)  # standing a little south of its cell's centre
+    f.t = 1.0
+    put_pose(f, 1, (2.5, 1.5), 0.0, 0.0)  # a cell east, standing
+    view = f.view()
+    # to the centre it swims north, away from fish 1 (at most 1 s: the horizon, its start taking no time)
+    assert f.core.guard.hold_start(view, [(2.5, 0.5)]) is None
+    # and then east, into fish 1: 0.8 cells/s for the 1 s, from 1 cell off to (-0.08, 0.20)
+    assert f.core.guard.hold_start(view, [(2.5, 0.5), (2.5, 5.5)]) == [
+        ev.Stop("not set off: its first leg comes within 0.22 cells of fish 1", 0.0)]
+
+
 def test_a_route_is_planned_off_the_cells_right_next_to_a_fish_standing_still(tmp_path):
     f = Fish(tmp_path, fish_id=2)
     f.rc, f.velocity_ne = (2.5, 0.5), (0.0, 0.0)

@@ -23,7 +23,8 @@ for POSHOLD at once, and the fish's core then stops it (`Guard.on_tripped`),
 publishes its hold and replans round the other; a fish moving away, or
 standing still, does not stop. Two fish closer than half a cell touch. Before a
 new route sets off, its first leg is checked the same way with the fish
-swimming it at its cruise speed (`Guard.hold_start`), and routes are planned
+swimming it at its cruise speed, and the next leg too when the first only goes
+back to the start cell's centre (`Guard.hold_start`), and routes are planned
 off the cells right next to a fish standing still (`Guard.keep_off`).
 """
 
@@ -146,19 +147,20 @@ class Guard:
         self.mem.replan.request(e.why, e.view.mono_s, urgent_at=-math.inf, delay_s=0.0)
         return [ev.Stop(e.why, 0.0)]
 
-    def hold_start(self, view: ev.VehicleView, toward: Point) -> list | None:
-        """None when a route whose first leg heads from where the fish is to ``toward`` may set off; else
-        what holds it back: it would come within `GUARD_CELLS` of a fish (the plans keep clear of the
-        cells round that fish, not of where in them it is), so it is planned again `GUARD_WAIT_S` later
-        (the other may be on its way out meanwhile), and the fish stops: in AUTO, a vehicle sets off on a
-        new mission as soon as it has it (ArduSub restarts the run at item 1)."""
+    def hold_start(self, view: ev.VehicleView, legs: list[Point]) -> list | None:
+        """None when a route whose first legs head from where the fish is to each point of ``legs`` may set
+        off; else what holds it back: on one of them it would come within `GUARD_CELLS` of a fish (the
+        plans keep clear of the cells round that fish, not of where in them it is), so it is planned again
+        `GUARD_WAIT_S` later (the other may be on its way out meanwhile), and the fish stops: in AUTO, a
+        vehicle sets off on a new mission as soon as it has it (ArduSub restarts the run at item 1)."""
         if view.fleet_s is None or view.state.position is None:
             return None
         here = self.mem.position(view)
-        way = np.array(toward) - np.array(here)
-        if not way.any():
-            return None
-        found = self._closing(view, here, way / np.hypot(*way) / self.mem.sec_per_cell, self.horizon_s(view))
+        found = None
+        for toward in legs:
+            way = np.array(toward) - np.array(here)
+            if found is None and way.any():
+                found = self._closing(view, here, way / np.hypot(*way) / self.mem.sec_per_cell, self.horizon_s(view))
         if found is None:
             return None
         why = f"not set off: its first leg comes within {found[1]:.2f} cells of fish {found[0]}"

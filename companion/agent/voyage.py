@@ -210,7 +210,10 @@ class Voyage:
             self.mem.replan.request(f"after the upload, the first leg runs into {c}", view.mono_s,
                                     urgent_at=-math.inf, delay_s=0.0)
             return [] if self.mem.stopped else [ev.Stop(f"after the upload, the first leg runs into {c}", 0.0)]
-        return self.guard.hold_start(view, centre(pending.waypoints[0]))  # a fish next to its first leg (`Guard`)
+        # a fish next to its first leg (`Guard`); a mission back through the start cell's centre turns
+        # there, a moment later, for the next waypoint
+        legs = pending.waypoints[:2] if pending.via_start else pending.waypoints[:1]
+        return self.guard.hold_start(view, [centre(w) for w in legs])
 
     def on_started(self, e: ev.MissionStarted) -> list:
         self.mem.took["start"] = self.prepared_s + e.elapsed_s
@@ -377,6 +380,10 @@ def _first_leg_conflict(mem: FishMemory, fleet: FleetState, view: ev.VehicleView
     line from the start cell's centre, round the plans it was given); ``new_only``: with those
     that came since it planned."""
     first, last = waypoint_times(result.cells, result.times, result.waypoints, view.fleet_s, mem.sec_per_cell)
+    # from now, once the route's planned start is past (as `_set_off` publishes it): after an upload of
+    # seconds a leg checked at its planned times went by before a fish stopped on it, and passed
+    late = max(view.fleet_s - first[result.waypoints[0]], 0.0)
+    first, last = ({c: t + late for c, t in d.items()} for d in (first, last))
     cells, times = timed_track(stops(result.waypoints, first, last, origin, via_start))
     # a conflict in the cells the fish stands in is there whether it starts or not (the other fish
     # plans round its hold): counting it would only make it replan into the same one again
