@@ -156,12 +156,13 @@ class Guard:
         if view.fleet_s is None or view.state.position is None:
             return None
         here = self.mem.position(view)
-        found = None
         for toward in legs:
             way = np.array(toward) - np.array(here)
-            if found is None and way.any():
-                found = self._closing(view, here, way / np.hypot(*way) / self.mem.sec_per_cell, self.horizon_s(view))
-        if found is None:
+            found = self._closing(view, here, way / np.hypot(*way) / self.mem.sec_per_cell,
+                                  self.horizon_s(view)) if way.any() else None
+            if found is not None:
+                break
+        else:
             return None
         why = f"not set off: its first leg comes within {found[1]:.2f} cells of fish {found[0]}"
         self.mem.replan.request(why, view.mono_s + GUARD_WAIT_S, urgent_at=-math.inf, delay_s=0.0)

@@ -162,7 +162,7 @@ class Voyage:
         if not up.ok:
             self.mem.log.error("upload of %d items failed: %s after %.0f ms", len(pending.items), up.error,
                            up.elapsed_s * 1e3)
-            self.mem.replan.request("upload failed", e.view.mono_s + 1.0, urgent_at=-math.inf if self.mem.stopped else math.inf)
+            self._retry_soon(e.view, "upload failed")
             return []
         self.mem.log.info("uploaded %d items in %.0f ms (%d retries)", len(pending.items), up.elapsed_s * 1e3, up.retries)
         # a moving fish in AUTO swims the new mission already: it stops now if it must
@@ -176,8 +176,7 @@ class Voyage:
         still saw it hold was run into by one that planned round the hold."""
         self.prepared_s = e.elapsed_s
         if e.error is not None:
-            self.mem.replan.request("mission start failed", e.view.mono_s + 1.0,
-                                    urgent_at=-math.inf if self.mem.stopped else math.inf)
+            self._retry_soon(e.view, "mission start failed")
             return []
         held = self._held_back(e.view)
         if held is not None:
@@ -222,8 +221,7 @@ class Voyage:
             self.auto_accepted = True
         view = e.view
         if e.error is not None:  # CommandRejected and CommandTimeout too (logged by `Diagnostics`)
-            self.mem.replan.request("mission start failed", view.mono_s + 1.0,
-                                    urgent_at=-math.inf if self.mem.stopped else math.inf)
+            self._retry_soon(view, "mission start failed")
             # the route went out, and the fish did not set off: the fleet must see it stand again
             return self._still(view, "holding", self.mem.cell(view)) if self.announced and self.mem.stopped else []
         self.mem.set_off_took.append(view.mono_s - self.began)
@@ -234,6 +232,10 @@ class Voyage:
                                       f"plan {self.mem.seq}: {len(self.pending.waypoints)} waypoints, {late:+.1f} s off its timing")
         self.replan_if_conflicting(view, f"set off from ({origin[0]:.2f}, {origin[1]:.2f}) {late:+.1f} s off its plan")
         return actions
+
+    def _retry_soon(self, view: ev.VehicleView, why: str) -> None:
+        """Plan again in a second, after an upload or a start that failed; at once then if the fish stands."""
+        self.mem.replan.request(why, view.mono_s + 1.0, urgent_at=-math.inf if self.mem.stopped else math.inf)
 
     def _set_off_now(self, view: ev.VehicleView) -> list:
         """Adopt and publish the uploaded route as swum from where the fish is, from now."""
