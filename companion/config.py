@@ -183,6 +183,7 @@ class PlannerConfig:
     rho_min: float = 0.1
     q: float = 1.0
     stall: int = 1
+    patience: int = 0  # stop once the best has not improved for this many cycles (0: run them all)
     adaptive: bool = True
     connectivity: int = 8
     heuristic: str = "progress"
@@ -200,6 +201,7 @@ class PlannerConfig:
             "rho_min": self.rho_min,
             "q": self.q,
             "stall": self.stall,
+            "patience": self.patience,
             "adaptive": self.adaptive,
             "connectivity": self.connectivity,
             "heuristic": self.heuristic,
@@ -223,6 +225,7 @@ def parse_planner(t: Table) -> PlannerConfig:
         rho_min=p.float("rho_min", d.rho_min, lo=0.0, hi=0.999),
         q=p.float("q", d.q, lo=1e-9),
         stall=p.int("stall", d.stall, lo=1),
+        patience=p.int("patience", d.patience, lo=0, hi=100_000),
         adaptive=p.bool("adaptive", d.adaptive),
         connectivity=_connectivity(p, d.connectivity),
         heuristic=p.str("heuristic", d.heuristic, choices={"progress", "goal", "euclid", "paper"}),

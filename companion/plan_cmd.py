@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algorithm", choices=("aco", "astar"), default=d.algorithm)
     p.add_argument("--ants", type=int, default=d.ants, help="colony size m (default %(default)s)")
     p.add_argument("--iterations", type=int, default=d.iterations, help="cycles Nmax (default %(default)s)")
+    p.add_argument("--patience", type=int, default=d.patience,
+                   help="stop once the best has stood this many cycles (default %(default)s: run all)")
     p.add_argument("--alpha", type=float, default=d.alpha, help="pheromone weight (default %(default)s)")
     p.add_argument("--beta", type=float, default=d.beta, help="heuristic weight (default %(default)s)")
     p.add_argument("--rho", type=float, default=d.rho, help="initial evaporation rate rho_0 (default %(default)s)")
@@ -161,7 +163,7 @@ def _fish_goal(args, cfg: FleetConfig | None) -> Cell:
 def _plan(args, grid, start, goal) -> tuple[PlanResult, PlanResult | None]:
     """The asked-for run and, with ``--compare``, the other ACO variant on the same seed."""
     seed = args.seed if args.seed is not None else int(np.random.default_rng().integers(2**31 - 1))
-    kw = dict(ants=args.ants, iterations=args.iterations, alpha=args.alpha, beta=args.beta,
+    kw = dict(ants=args.ants, iterations=args.iterations, patience=args.patience, alpha=args.alpha, beta=args.beta,
               rho=args.rho, rho_min=args.rho_min, connectivity=args.connectivity,
               heuristic=args.heuristic, seed=seed, algorithm=args.algorithm)
     result = plan_path(grid, start, goal, adaptive=not args.basic, **kw)
@@ -180,7 +182,8 @@ def _describe(r: PlanResult) -> str:
     text = (f"{name}: length {r.length:.3f} over {len(r.cells)} cells, "
             f"smoothed {r.smoothed_length:.3f} with {len(r.waypoints)} waypoints, {r.elapsed_s * 1e3:.1f} ms")
     if p["algorithm"] == "aco":
-        text += f", best at cycle {r.best_iteration + 1} of {p['iterations']}, seed {p['seed']}"
+        ran = "" if len(r.history) == p["iterations"] else f" (stopped after {len(r.history)}: patience {p['patience']})"
+        text += f", best at cycle {r.best_iteration + 1} of {p['iterations']}{ran}, seed {p['seed']}"
     return text
 
 

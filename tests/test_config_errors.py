@@ -46,6 +46,7 @@ FLEET_CASES = [
     ("bad plan encoding", "[zenoh]", '[zenoh]\nplan_encoding = "cbor"', "zenoh.plan_encoding"),
     ("bad planner value", "[zenoh]", "[planner]\nants = 0\n[zenoh]", "planner.ants"),
     ("bad heuristic", "[zenoh]", '[planner]\nheuristic = "magic"\n[zenoh]', "planner.heuristic"),
+    ("negative patience", "[zenoh]", "[planner]\npatience = -2\n[zenoh]", "planner.patience"),
     ("negative margin", "[zenoh]", "[companion]\nsafety_margin_s = -1\n[zenoh]", "companion.safety_margin_s"),
     ("not TOML", "fleet = \"t\"", "fleet = ", "not valid TOML"),
 ]

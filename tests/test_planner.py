@@ -151,6 +151,25 @@ def test_same_seed_same_path(case, seed, adaptive):
 
 
 @PROPERTY
+@given(case=grid_case(), seed=st.integers(0, 10_000), adaptive=st.booleans(), patience=st.integers(1, 4))
+def test_patience_stops_the_same_run_once_the_best_has_stood_that_many_cycles(case, seed, adaptive, patience):
+    grid, start, goal = case
+    full = plan_path(grid, start, goal, seed=seed, adaptive=adaptive, ants=4, iterations=12)
+    short = plan_path(grid, start, goal, seed=seed, adaptive=adaptive, ants=4, iterations=12, patience=patience)
+    n = len(short.history)
+    assert short.history == full.history[:n]  # the same cycles, cut short
+    if not full.ok:
+        assert short.status == "no_path" and short.history == full.history
+        return
+    assert n == min(short.best_iteration + patience + 1, 12)
+    assert all(h == short.length for h in short.history[short.best_iteration:])
+    if full.best_iteration < n:  # the full run found nothing better after the cut
+        assert (short.cells, short.best_iteration) == (full.cells, full.best_iteration)
+    else:
+        assert n == short.best_iteration + patience + 1 and short.length > full.length
+
+
+@PROPERTY
 @given(case=grid_case(), connectivity=st.sampled_from([4, 8]))
 def test_astar_algorithm_option_is_optimal(case, connectivity):
     grid, start, goal = case
@@ -228,6 +247,7 @@ WALLED[2, 2] = True
         (np.zeros((0, 4), bool), (0, 0), (0, 1), {}, ["non-empty", "(0, 4)"]),
         (OPEN, (0, 0), (4, 4), {"ants": 0}, ["ants=0"]),
         (OPEN, (0, 0), (4, 4), {"iterations": 0}, ["iterations=0"]),
+        (OPEN, (0, 0), (4, 4), {"patience": -1}, ["patience", "-1"]),
         (OPEN, (0, 0), (4, 4), {"rho_min": 0.9}, ["rho_min", "0.9"]),
         (OPEN, (0, 0), (4, 4), {"connectivity": 6}, ["connectivity", "6"]),
         (OPEN, (0, 0), (4, 4), {"algorithm": "dijkstra"}, ["algorithm", "'dijkstra'"]),

@@ -9,7 +9,9 @@ path from the fleet state to a route is timed: ``FleetState.plans_to_respect``,
 (`companion.agent.planning.plan_route`, fallbacks included). Once with every other
 fish's plan in the fleet state and once with only the 3 that come next on the
 ring, timed back to back, three times each in alternating order; medians and p95
-over the fish of each route's median.
+over the fish of each route's median. A third run reserves every other plan again
+with the colony's patience (`PATIENCE`, what the ring configs set) and gives what
+it costs: when each route reaches its goal, against the full run of the same seed.
 
     python -m companion.bench.crowd [--fish 64] [--seed 0]
 
@@ -24,6 +26,7 @@ import math
 import statistics
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -57,10 +60,26 @@ def straight_plan(fish: int, a, b) -> Plan:
     return Plan("bench", fish, 1, T0, "planned", a, b, tuple(cells), tuple(times))
 
 
-def plan_times(fish: int, seed: int, repeats: int = REPEATS) -> tuple[list[float], list[float]]:
-    """Seconds per route with 3 other plans reserved and with all the others: for each fish, the two
-    timed back to back, `REPEATS` times in alternating order, the median of each (a burst of load on a
-    shared machine then slows both alike, not only the half of the run it falls in)."""
+PATIENCE = 20  # what config/ring48.toml and config/ring64.toml set
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One way of planning every fish's route: how many other plans it respects, and the planner's patience."""
+
+    others: int
+    patience: int = 0
+
+    @property
+    def label(self) -> str:
+        return f"{self.others}" + (f", patience {self.patience}" if self.patience else "")
+
+
+def plan_times(fish: int, seed: int, variants: list[Variant], repeats: int = REPEATS) -> dict[Variant, list[tuple[float, float]]]:
+    """For each variant, each fish's (seconds per route, arrival at its goal in fleet s after the start): the
+    variants timed back to back, `REPEATS` times in turn (a burst of load on a shared machine then slows all
+    alike, not only the part of the run it falls in), the median time of each. The same seed per fish in
+    every variant, so that patience cuts the very run it is compared with."""
     spec = GridSpec(rows=64, cols=64, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
     starts = ring(fish)
     grid = random_grid(64, 64, 0.10, np.random.default_rng(seed))
@@ -69,45 +88,65 @@ def plan_times(fish: int, seed: int, repeats: int = REPEATS) -> tuple[list[float
     world = WorldView(spec, grid)
     goals = [starts[(i + fish // 2) % fish] for i in range(fish)]
     plans = [straight_plan(i + 1, starts[i], goals[i]) for i in range(fish)]
-    kwargs = PlannerConfig().kwargs() | {"seed": seed}
-    out: dict[int, list[float]] = {3: [], fish - 1: []}
+    out: dict[Variant, list[tuple[float, float]]] = {v: [] for v in variants}
     for i in range(fish):
         me = i + 1
-        took: dict[int, list[float]] = {n: [] for n in out}
+        took: dict[Variant, list[float]] = {v: [] for v in variants}
+        arrival: dict[Variant, float] = {}
         for k in range(repeats):
-            for others in (3, fish - 1) if k % 2 == 0 else (fish - 1, 3):
+            for v in variants if k % 2 == 0 else variants[::-1]:
                 fleet = FleetState({f: (0 if f != me else 1) for f in range(1, fish + 1)}, 30.0)  # all outrank me
-                for j in range(1, others + 1):
+                for j in range(1, v.others + 1):
                     fleet.update_plan(plans[(i + j) % fish])
+                kwargs = PlannerConfig(patience=v.patience).kwargs() | {"seed": seed}
                 t = time.perf_counter()
                 respected = fleet.plans_to_respect(me, 0.0, commit_until=commit_until(T0, SEC_PER_CELL))
                 routing = plan_route(world, starts[i], goals[i], T0, respected, kwargs, SEC_PER_CELL, MARGIN_S)
-                took[others].append(time.perf_counter() - t)
+                took[v].append(time.perf_counter() - t)
                 assert routing.result is not None
-        for n, ts in took.items():
-            out[n].append(statistics.median(ts))
-    return out[3], out[fish - 1]
+                arrival[v] = routing.result.times[-1] - T0
+        for v in variants:
+            out[v].append((statistics.median(took[v]), arrival[v]))
+    return out
 
 
-def compare(fish: int, seed: int) -> tuple[list[float], list[float]]:
-    """Seconds per route with 3 other plans reserved and with all the others."""
+
+def compare(fish: int, seed: int) -> dict[Variant, list[tuple[float, float]]]:
+    """`plan_times` of 3 other plans, all the others, and all the others with patience."""
     plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # compile the kernels first
-    return plan_times(fish, seed)
+    return plan_times(fish, seed, [Variant(3), Variant(fish - 1), Variant(fish - 1, PATIENCE)])
+
+
+def crowd_rows(runs: dict[Variant, list[tuple[float, float]]]) -> list[list]:
+    """Per variant: its label, time median, p95 and max (ms), the arrival's mean and largest ratio to that of
+    the run without patience with as many plans reserved, and the number of routes."""
+    rows = []
+    for v, got in runs.items():
+        ts = [t for t, _ in got]
+        full = runs[Variant(v.others)]
+        later = [a / b for (_, a), (_, b) in zip(got, full)]
+        rows.append([v.label, f"{statistics.median(ts) * 1e3:.1f}", f"{nearest_rank(ts, 95) * 1e3:.1f}",
+                     f"{max(ts) * 1e3:.1f}", f"{statistics.mean(later):.4f}", f"{max(later):.3f}", len(ts)])
+    return rows
+
+
+def p95_ratio(runs: dict[Variant, list[tuple[float, float]]], fish: int) -> float:
+    return nearest_rank([t for t, _ in runs[Variant(fish - 1)]], 95) / nearest_rank([t for t, _ in runs[Variant(3)]], 95)
 
 
 def run_crowd(opts: BenchOptions, progress: Progress) -> BenchOutput:
     """`shoal bench`'s ``crowd``: 64 fish, with the suite's seed."""
-    progress.step("64 routes, each with 3 other plans and with 63", n=0)
-    few, many = compare(FISH, opts.seed)
+    progress.step("64 routes, each with 3 other plans, with 63, and with 63 and patience", n=0)
+    runs = compare(FISH, opts.seed)
     progress.step(n=1)
     table = Table("crowd", f"Planning one route on 64 x 64 in a ring of {FISH} crossing fish (ms)",
-                  ["other plans reserved", "median", "p95", "max", "routes"])
-    for n, ts in ((3, few), (FISH - 1, many)):
-        table.rows.append([n, f"{statistics.median(ts) * 1e3:.1f}", f"{nearest_rank(ts, 95) * 1e3:.1f}",
-                           f"{max(ts) * 1e3:.1f}", len(ts)])
-    ratio = nearest_rank(many, 95) / nearest_rank(few, 95)
+                  ["other plans reserved", "median", "p95", "max", "arrival / without patience, mean",
+                   "max", "routes"])
+    table.rows = crowd_rows(runs)
+    ratio = p95_ratio(runs, FISH)
     table.notes.append(f"python -m companion.bench.crowd --seed {opts.seed}; each fish plans as the lowest in "
-                       "priority, from the fleet state to a route (fallbacks included).")
+                       "priority, from the fleet state to a route (fallbacks included); arrival: when the route "
+                       "reaches the goal, against the same seed's run without patience.")
     target = Target(f"planning under load: p95, 64 x 64, {FISH - 1} other plans against 3", "<= 2 x",
                     f"{ratio:.2f} x ({table.rows[1][2]} ms against {table.rows[0][2]} ms)", ratio <= 2.0)
     return BenchOutput([table], [target])
@@ -120,12 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.fish < 8:
         ap.error("--fish must be at least 8")
-    few, many = compare(args.fish, args.seed)
-    for name, ts in ((f"{3} other plans", few), (f"{args.fish - 1} other plans", many)):
-        print(f"{name:>16}: median {statistics.median(ts) * 1e3:6.1f} ms, p95 {nearest_rank(ts, 95) * 1e3:6.1f} ms, "
-              f"max {max(ts) * 1e3:6.1f} ms over {len(ts)} routes")
-    ratio = nearest_rank(many, 95) / nearest_rank(few, 95)
-    print(f"p95 ratio: {ratio:.2f} x (target: within 2 x)")
+    runs = compare(args.fish, args.seed)
+    for label, median, p95, most, later, latest, n in crowd_rows(runs):
+        print(f"{label:>14} other plans: median {median:>6} ms, p95 {p95:>6} ms, max {most:>6} ms over {n} routes; "
+              f"arrival {later} x that without patience in the mean, {latest} x at most")
+    print(f"p95 ratio: {p95_ratio(runs, args.fish):.2f} x (target: within 2 x)")
     return 0
 
 

@@ -157,6 +157,7 @@ def plan_path(
     rho_min: float = 0.1,
     q: float = 1.0,
     stall: int = 1,
+    patience: int = 0,
     adaptive: bool = True,
     connectivity: int = 8,
     heuristic: str = "progress",
@@ -181,6 +182,9 @@ def plan_path(
     rho, rho_min : float
         Initial and minimum evaporation rate; ``stall`` is the number of cycles
         without improvement after which ``rho <- max(0.95 rho, rho_min)``.
+    patience : int
+        Stop before ``iterations`` once the best has not improved for this
+        many cycles in a row (0, the paper's rule: run every cycle).
     q : float
         Pheromone deposit constant Q (``dtau = Q / L_k``).
     adaptive : bool
@@ -215,12 +219,12 @@ def plan_path(
     start = check_cell(blocked, start, "start")
     goal = check_cell(blocked, goal, "goal")
     move_arr = moves(connectivity)
-    _check_params(ants, iterations, alpha, beta, rho, rho_min, q, stall, algorithm)
+    _check_params(ants, iterations, alpha, beta, rho, rho_min, q, stall, algorithm, patience)
     if seed is None:
         seed = int(np.random.default_rng().integers(2**31 - 1))
     params = dict(
         algorithm=algorithm, ants=ants, iterations=iterations, alpha=alpha, beta=beta,
-        rho=rho, rho_min=rho_min, q=q, stall=stall, adaptive=adaptive,
+        rho=rho, rho_min=rho_min, q=q, stall=stall, patience=patience, adaptive=adaptive,
         connectivity=connectivity, heuristic=heuristic, seed=seed, start=list(start), goal=list(goal),
     )
     t_start = time.perf_counter()
@@ -230,7 +234,7 @@ def plan_path(
     else:
         cells, times, history, best_it, rho_final = _run_colony(
             blocked, start, goal, move_arr, ants, iterations, alpha, beta, rho, rho_min,
-            q, stall, adaptive, heuristic, tau0, seed, reservations,
+            q, stall, patience, adaptive, heuristic, tau0, seed, reservations,
         )
     if not cells:
         return PlanResult(NO_PATH, [], math.inf, [], math.inf, best_it, history,
@@ -245,7 +249,7 @@ def plan_path(
 
 
 def _run_colony(blocked, start, goal, move_arr, ants, iterations, alpha, beta, rho, rho_min,
-                q, stall, adaptive, heuristic, tau0, seed, reservations):
+                q, stall, patience, adaptive, heuristic, tau0, seed, reservations):
     rows, cols = blocked.shape
     dist = cost_to_go(blocked, goal, len(move_arr)) if heuristic in ("goal", "progress") else None
     if dist is not None and not np.isfinite(dist[start]):
@@ -258,7 +262,7 @@ def _run_colony(blocked, start, goal, move_arr, ants, iterations, alpha, beta, r
         eta_b, ants, iterations, float(alpha), float(rho), float(rho_min),
         float(q), stall, adaptive, float(tau0), seed, ptr, lo, hi,
         float(res.t0), float(res.sec_per_cell), float(res.wait_s), 0 if reservations is None else res.max_waits,
-        _walk_cap(dist, start, reservations),
+        _walk_cap(dist, start, reservations), patience,
     )
     cells = [divmod(int(v), cols) for v in path]
     return cells, [] if reservations is None else [float(t) for t in times], history.tolist(), int(best_it), float(rho_final)
@@ -287,7 +291,7 @@ def _turn_points(cells: list[Cell]) -> list[Cell]:
     return out
 
 
-def _check_params(ants, iterations, alpha, beta, rho, rho_min, q, stall, algorithm):
+def _check_params(ants, iterations, alpha, beta, rho, rho_min, q, stall, algorithm, patience):
     if algorithm not in ("aco", "astar"):
         raise ValueError(f"algorithm must be 'aco' or 'astar', not {algorithm!r}")
     if ants < 1 or iterations < 1:
@@ -296,3 +300,5 @@ def _check_params(ants, iterations, alpha, beta, rho, rho_min, q, stall, algorit
         raise ValueError(f"need 0 <= rho_min <= rho < 1 (got rho={rho}, rho_min={rho_min})")
     if alpha < 0 or beta < 0 or q <= 0 or stall < 1:
         raise ValueError(f"need alpha, beta >= 0, q > 0, stall >= 1 (got {alpha}, {beta}, {q}, {stall})")
+    if patience < 0:
+        raise ValueError(f"patience must be >= 0 (0: run every cycle), not {patience}")

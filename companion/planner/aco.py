@@ -231,9 +231,10 @@ def _deposit(tau, path, n, amount, cols, move_lookup):
 def colony(
     blocked, move_arr, start, goal, eta_b, ants, iterations, alpha,
     rho0, rho_min, q, stall, adaptive, tau0, seed,
-    res_ptr, res_lo, res_hi, t0, spc, wait_s, max_waits, max_steps,
+    res_ptr, res_lo, res_hi, t0, spc, wait_s, max_waits, max_steps, patience,
 ):
-    """Run the colony for ``iterations`` cycles, or `GIVE_UP_CYCLES` when no ant reaches the goal in them.
+    """Run the colony for ``iterations`` cycles, or `GIVE_UP_CYCLES` when no ant reaches the goal in them,
+    or, when ``patience`` > 0, until the best has not improved for that many cycles in a row.
 
     Returns (best_path, best_times, best_cost, history, best_iteration, rho_final);
     best_path is empty when no ant reached the goal; history has one entry per cycle run.
@@ -262,7 +263,8 @@ def colony(
     best_iter = -1
     history = np.full(iterations, np.inf)
     rho = rho0
-    since_best = 0
+    since_best = 0  # for the adaptive rule: reset when rho is lowered
+    unchanged = 0  # cycles since the best last improved, for ``patience``
     stamp = 0
     cycles = iterations
     for it in range(iterations):
@@ -282,6 +284,10 @@ def colony(
                 improved = True
         history[it] = best_cost
         if best_path.shape[0] == 0 and it + 1 >= GIVE_UP_CYCLES:
+            cycles = it + 1
+            break
+        unchanged = 0 if improved else unchanged + 1
+        if patience > 0 and best_path.shape[0] > 0 and unchanged >= patience:
             cycles = it + 1
             break
         # tau_ij <- (1 - rho) tau_ij + sum_k Q / L_k
