@@ -55,6 +55,7 @@ M = mavlink
 LOOKAHEAD_CELLS = 0.5
 WAYPOINT_MARGIN_CELLS = 2.0  # waypoints accepted up to this far outside the grid
 KNOWN_MODES = frozenset(ARDUSUB_MODES.values()) | {2}  # + ALT_HOLD
+MODE_NAMES = {v: k for k, v in ARDUSUB_MODES.items()} | {2: "ALT_HOLD"}
 
 
 class MissionRun(enum.Enum):
@@ -230,6 +231,7 @@ class Vehicle:
             return self.start_mission(None)
         self.mode = custom_mode
         self.run = MissionRun.IDLE if self.run == MissionRun.ACTIVE else self.run
+        self.event("mode", mode=MODE_NAMES.get(custom_mode, str(custom_mode)))
         log.info("fish %d: mode %d", self.id, custom_mode)
         return M.MAV_RESULT_ACCEPTED
 
@@ -242,6 +244,7 @@ class Vehicle:
             seq = 1
         self.mode = MODE_AUTO
         self._run_from(seq)
+        self.event("mode", mode="AUTO", seq=seq)
         log.info("fish %d: AUTO from item %d", self.id, seq)
         return M.MAV_RESULT_ACCEPTED
 

@@ -403,6 +403,7 @@ def test_swimming_through_an_uncharted_obstacle_is_one_collision_in_log_summary_
     events = [r for r in records if "event" in r]
     assert [(e["event"], e.get("kind")) for e in events if e["event"] == "collision"] == [("collision", "uncharted")]
     assert any(e["event"] == "mission_complete" for e in events)
+    assert [(e["mode"], e.get("seq")) for e in events if e["event"] == "mode"][-1] == ("AUTO", 1)  # the mission start
     ticks = [r for r in records if "event" not in r]
     assert set(ticks[0]) == {"t", "fish", "north", "east", "depth", "row", "col", "lat", "lon", "heading"}
     assert math.isclose(ticks[1]["t"] - ticks[0]["t"], 0.1, abs_tol=1e-6)  # decimated to 10 Hz sim

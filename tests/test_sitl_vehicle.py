@@ -102,6 +102,7 @@ def test_set_mode_message_is_acknowledged_with_command_11_like_ardupilot(tmp_pat
     handle_message(v, LINK, stamp(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_POSHOLD)), 0.0)
     ack = v.outbox[-1]
     assert (ack.link, ack.msg.command, ack.msg.result, v.mode) == (LINK, 11, M.MAV_RESULT_ACCEPTED, MODE_POSHOLD)
+    assert [(e["event"], e["mode"]) for e in v.events] == [("mode", "POSHOLD")]  # the world's at its next step
 
 
 def test_an_armed_fish_in_auto_swims_each_segment_straight_and_reports_each_item(tmp_path):
@@ -121,7 +122,7 @@ def test_an_armed_fish_in_auto_swims_each_segment_straight_and_reports_each_item
     assert reached == [1, 2] and v.run is MissionRun.COMPLETE and v.items_reached == 2
     assert worst_offset < 0.3  # within the acceptance radius of the straight lines
     assert v.cell == (6, 6) and v.pose.speed_mps == 0.0
-    assert [e["event"] for e in world.events if e["event"] != "item_reached"] == ["mission_complete"]
+    assert [e["event"] for e in world.events if e["event"] != "item_reached"] == ["mode", "mission_complete"]
     assert 9.3 <= v.distance_m <= 9.8  # 5 m + 5 m, less up to 0.25 m (the acceptance radius) at each waypoint
 
 
@@ -137,7 +138,8 @@ def test_disarming_in_auto_ends_the_run_and_the_fish_stops(tmp_path):
     where = (v.pose.north_m, v.pose.east_m)
     run(world, 2.0)
     assert (v.pose.north_m, v.pose.east_m) == where and v.run is MissionRun.IDLE
-    assert [e["event"] for e in world.events] == ["mission_ended"]
+    assert [(e["event"], e.get("mode"), e.get("seq")) for e in world.events] == [
+        ("mode", "AUTO", 1), ("mission_ended", None, 1)]
 
 
 def test_a_new_mission_while_swimming_restarts_the_run_at_item_1(tmp_path):
@@ -287,7 +289,7 @@ def test_do_change_speed_items_apply_on_the_way_and_a_trailing_one_completes_onc
     assert v.guidance.cruise_mps == speed_1 and v.pose.speed_mps <= speed_1
     run(world, 10.0)
     assert v.run is MissionRun.COMPLETE and v.guidance.cruise_mps == speed_2
-    assert [e["event"] for e in world.events] == ["item_reached", "mission_complete"]
+    assert [e["event"] for e in world.events] == ["mode", "item_reached", "mission_complete"]
 
 
 def test_a_waypoint_hold_time_keeps_the_fish_there_before_the_next_item(tmp_path):

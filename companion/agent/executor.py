@@ -44,6 +44,8 @@ from companion.pacing import Pacer
 log = logging.getLogger("shoal.companion")
 
 TICK_S = 0.05
+# The ticks of all the fish of one companion together, per second, at most (`tick_period`)
+TICKS_PER_S_MAX = 640
 AGENT_RESTART_S = 2.0
 SONAR_BATCH = 500  # readings taken into one tick at most
 GUARD_PERIOD_S = 0.1  # the guard thread checks every fish this often (`guard_round`)
@@ -66,6 +68,7 @@ class FishAgent:
         self.pacer = pacer if pacer is not None else Pacer()
         self.heard = heard if heard is not None else Heard()
         self.log = FishLog(log, {"fish": fish.id})
+        self.tick_s = tick_period(len(cfg.fish))
         self.core = FishCore(cfg, fish, chart, fleet, seq=int(time.time() * 1000))
         self.link: VehicleLink | None = None
         # (kind, payload) from the dispatcher and the siblings: a deque, as 63 fish append to it, each
@@ -144,7 +147,7 @@ class FishAgent:
         self.carry_out(self.core.handle(ev.PositionValid(self.view())))
         while not stop.is_set():
             self.step()
-            stop.wait(TICK_S)
+            stop.wait(self.tick_s)
 
     def view(self) -> ev.VehicleView:
         """The vehicle as the link knows it now."""
@@ -192,6 +195,8 @@ class FishAgent:
         at its next step (`ev.GuardTripped`: confirmed, its hold published, a replan)."""
         self.link.brake()
         self._tripped = (why, now)
+        # the stop is logged again when the fish's own thread takes it in, which may be seconds later
+        self.log.info("guard: POSHOLD asked (%s)", why)
 
     def carry_out(self, actions: list) -> None:
         """Each action in order; the core's answer to an outcome is carried out before the next action.
@@ -375,6 +380,19 @@ def _drain(q: queue.Queue, limit: int | None = None) -> list:
         except queue.Empty:
             break
     return out
+
+
+def tick_period(fish: int) -> float:
+    """Seconds between two ticks of a fish in a companion serving ``fish`` fish: `TICK_S`, and longer once
+    all their ticks together would pass `TICKS_PER_S_MAX` a second (0.1 s for 64 fish). Each tick holds
+    the interpreter for a while, and the guard thread, which must look ten times a second, waits its turn
+    behind all of them: in the crowded middle of a 64-fish ring at 20 ticks a second per fish it looked
+    once a second (28 to 32 rounds in 30 s), and a fish swam into one that stood still before it braked.
+
+    >>> tick_period(1), tick_period(32), tick_period(64)
+    (0.05, 0.05, 0.1)
+    """
+    return max(TICK_S, fish / TICKS_PER_S_MAX)
 
 
 def guard_round(agents: list[FishAgent], between_s: float = GUARD_PERIOD_S) -> None:
