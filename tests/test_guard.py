@@ -173,11 +173,13 @@ def test_the_guard_watches_the_vehicle_that_swims_whatever_the_fish_state_or_its
 class _Watched:
     """What `guard_round` reads of an agent, and the brakes it asks for."""
 
-    def __init__(self, fish, here, v, everyone):
+    def __init__(self, fish, here, v, everyone, fleet_s=T0):
         self.fish = type("F", (), {"id": fish})()
-        self.view = type("V", (), {"clock_rate": 1.0})()
+        self.view = type("V", (), {"clock_rate": 1.0, "fleet_s": fleet_s})()
         self.motion, self.braked = (here, np.array(v), 1.0), []
-        self.core = type("C", (), {"guard": type("G", (), {"others": staticmethod(lambda view: everyone)})()})()
+        self.asked_at = []  # the fleet times the round asked `others` for
+        self.core = type("C", (), {"guard": type("G", (), {"others": staticmethod(
+            lambda view, now=None: self.asked_at.append(now) or everyone)})()})()
 
     def watched(self, now):
         return self.view, self.motion
@@ -195,3 +197,21 @@ def test_a_guard_round_that_comes_late_looks_as_much_farther_ahead():
         two = _Watched(2, (0.0, 3.0), (0.0, -0.8), everyone)
         guard_round([one, two], between_s=between_s)
         assert one.braked == braked and len(two.braked) == len(braked)
+
+
+def test_a_fish_whose_link_reads_behind_is_looked_at_from_where_it_is_by_now():
+    # fish 3's link is a second behind the others' (its telemetry queued): its last position, (0, 0),
+    # swimming east at 0.8 cells/s, is a second old, so it is at (0, 0.8) by now, 1.4 cells from fish 9
+    # standing at (0, 2.2); within the horizon of 1.1 s it comes 0.52 cells near it. From (0, 0) it would
+    # have looked 1.32 cells off, and swum on
+    everyone = (np.array([1, 2, 3, 9]), np.array([[9.0, 0.0], [9.0, 9.0], [0.0, 0.8], [0.0, 2.2]]),
+                np.array([[0.0, 0.8], [0.0, 0.8], [0.0, 0.8], [0.0, 0.0]]))
+    one = _Watched(1, (9.0, 0.0), (0.0, 0.8), everyone)
+    two = _Watched(2, (9.0, 9.0), (0.0, 0.8), everyone)
+    three = _Watched(3, (0.0, 0.0), (0.0, 0.8), everyone, fleet_s=T0 - 1.0)
+    guard_round([three, one, two], between_s=0.1)
+    assert (one.braked, two.braked, three.braked) == ([], [], ["fish 9 0.52 cells off in 1.1 s"])
+    assert three.asked_at == [T0]  # the others at the fleet's time, the median clock, not the first fish's
+    three = _Watched(3, (0.0, 0.0), (0.0, 0.8), everyone)  # its link up to date: it is at (0, 0)
+    guard_round([three, one, two], between_s=0.1)
+    assert three.braked == []

@@ -30,7 +30,7 @@ import numpy as np
 from companion import bus as busmod
 from companion.agent import events as ev
 from companion.agent.core import FishCore
-from companion.agent.guard import closing, why_tripped
+from companion.agent.guard import POSE_MAX_AGE_S, closing, why_tripped
 from companion.agent.memory import FishLog
 from companion.agent.planning import route_inputs, solve
 from companion.busloss import Heard
@@ -406,15 +406,26 @@ def guard_round(agents: list[FishAgent], between_s: float = GUARD_PERIOD_S) -> N
 
     ``between_s``: wall seconds since the round before. Each fish looks that much farther ahead (at
     most `GUARD_LATE_MAX_S`): the next look may come as late, and on a saturated interpreter the
-    rounds come a second apart, not a tenth."""
+    rounds come a second apart, not a tenth.
+
+    A link whose reader has fallen behind (its telemetry queued on a saturated interpreter) reads the
+    fleet clock behind by as much as its news is old: in a 64-fish run a fish whose upload took 13 s
+    was seen a second late by its own guard, which braked it after it had touched a fish standing in
+    its way. So the round takes the fleet's time as the median of the watched fish's clocks, and moves
+    each fish on from where its link last put it at its velocity, by as much as its clock is behind
+    (at most `POSE_MAX_AGE_S`), as the others' poses are moved on by their age (`Guard.others`)."""
     now = time.monotonic()
     watched = [(a, w) for a in agents for w in (a.watched(now),) if w is not None]
     if not watched:
         return
-    ids, there, w = watched[0][0].core.guard.others(watched[0][1][0])
+    clocks = np.array([view.fleet_s for _, (view, _) in watched])
+    fleet_now = float(np.median(clocks))
+    ids, there, w = watched[0][0].core.guard.others(watched[0][1][0], now=fleet_now)
     late = min(between_s, GUARD_LATE_MAX_S)
-    found = closing(np.array([a.fish.id for a, _ in watched]), np.array([m[0] for _, (_, m) in watched]),
-                    np.array([m[1] for _, (_, m) in watched]),
+    v = np.array([m[1] for _, (_, m) in watched])
+    behind = np.clip(fleet_now - clocks, 0.0, POSE_MAX_AGE_S)  # fleet s, as the velocities are per fleet s
+    here = np.array([m[0] for _, (_, m) in watched]) + v * behind[:, None]
+    found = closing(np.array([a.fish.id for a, _ in watched]), here, v,
                     np.array([m[2] + late * view.clock_rate for _, (view, m) in watched]), ids, there, w)
     for (a, _), hit in zip(watched, found):
         if hit is not None:

@@ -185,11 +185,12 @@ class Guard:
         """Fleet seconds ahead the closest approach is looked for: as long as a stop takes, and more."""
         return self.mem.stop_s() * view.clock_rate + GUARD_MARGIN_S
 
-    def others(self, view: ev.VehicleView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The fish whose poses are recent (`POSE_MAX_AGE_S`), this one too: ids, where they are now (row,
-        col: their pose moved on at their velocity from when it was taken), and that velocity (cells/s)."""
+    def others(self, view: ev.VehicleView, now: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fish whose poses are recent (`POSE_MAX_AGE_S`), this one too: ids, where they are at ``now``
+        (fleet s; default the view's: row, col, their pose moved on at their velocity from when it was
+        taken), and that velocity (cells/s)."""
         ids, rows = self.fleet.poses.table()
-        age = view.fleet_s - rows[:, 4]
+        age = (view.fleet_s if now is None else now) - rows[:, 4]
         keep = np.abs(age) <= POSE_MAX_AGE_S
         rows, age = rows[keep], age[keep]
         w = rows[:, 2:4] * np.array([-1.0, 1.0]) / self.mem.spec.cell_m  # rows count southwards
