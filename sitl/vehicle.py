@@ -54,8 +54,8 @@ log = logging.getLogger(__name__)
 M = mavlink
 LOOKAHEAD_CELLS = 0.5
 WAYPOINT_MARGIN_CELLS = 2.0  # waypoints accepted up to this far outside the grid
-KNOWN_MODES = frozenset(ARDUSUB_MODES.values()) | {2}  # + ALT_HOLD
 MODE_NAMES = {v: k for k, v in ARDUSUB_MODES.items()} | {2: "ALT_HOLD"}
+KNOWN_MODES = frozenset(MODE_NAMES)
 
 
 class MissionRun(enum.Enum):
@@ -231,7 +231,7 @@ class Vehicle:
             return self.start_mission(None)
         self.mode = custom_mode
         self.run = MissionRun.IDLE if self.run == MissionRun.ACTIVE else self.run
-        self.event("mode", mode=MODE_NAMES.get(custom_mode, str(custom_mode)))
+        self.event("mode", mode=MODE_NAMES[custom_mode])
         log.info("fish %d: mode %d", self.id, custom_mode)
         return M.MAV_RESULT_ACCEPTED
 

@@ -18,6 +18,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parents[2]  # the repository: its config/ and tests/data/
+
 # The targets the project holds itself to, in the order of the report; a benchmark's
 # Target with the same ``what`` fills the row.
 TARGETS = [

@@ -10,7 +10,7 @@ path from the fleet state to a route is timed: ``FleetState.plans_to_respect``,
 fish's plan in the fleet state and once with only the 3 that come next on the
 ring, timed back to back, three times each in alternating order; medians and p95
 over the fish of each route's median. A third run reserves every other plan again
-with the colony's patience (`PATIENCE`, what the ring configs set) and gives what
+with the colony's patience (what ``config/ring64.toml`` sets) and gives what
 it costs: when each route reaches its goal, against the full run of the same seed.
 
     python -m companion.bench.crowd [--fish 64] [--seed 0]
@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.agent.planning import plan_route
-from companion.bench.core import Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, nearest_rank
+from companion.bench.core import ROOT, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, nearest_rank
 from companion.bus import Plan
-from companion.config import PlannerConfig
+from companion.config import PlannerConfig, load_fleet
 from companion.fleet import FleetState, commit_until
 from companion.grid import GridSpec, random_grid
 from companion.planner import plan_path
@@ -60,7 +60,7 @@ def straight_plan(fish: int, a, b) -> Plan:
     return Plan("bench", fish, 1, T0, "planned", a, b, tuple(cells), tuple(times))
 
 
-PATIENCE = 20  # what config/ring48.toml and config/ring64.toml set
+RING_CONFIG = ROOT / "config" / "ring64.toml"  # its patience is the third run's
 
 
 @dataclass(frozen=True)
@@ -110,11 +110,11 @@ def plan_times(fish: int, seed: int, variants: list[Variant], repeats: int = REP
     return out
 
 
-
 def compare(fish: int, seed: int) -> dict[Variant, list[tuple[float, float]]]:
-    """`plan_times` of 3 other plans, all the others, and all the others with patience."""
+    """`plan_times` of 3 other plans, all the others, and all the others with the ring config's patience."""
+    patience = load_fleet(RING_CONFIG).planner.patience
     plan_path(np.zeros((3, 3), bool), (0, 0), (2, 2), ants=2, iterations=2, seed=0)  # compile the kernels first
-    return plan_times(fish, seed, [Variant(3), Variant(fish - 1), Variant(fish - 1, PATIENCE)])
+    return plan_times(fish, seed, [Variant(3), Variant(fish - 1), Variant(fish - 1, patience)])
 
 
 def crowd_rows(runs: dict[Variant, list[tuple[float, float]]]) -> list[list]:

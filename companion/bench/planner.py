@@ -25,16 +25,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from companion.bench.core import TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target
+from companion.bench.core import ROOT, TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target
 from companion.config import PlannerConfig
 from companion.grid import MapFormatError, load_map, random_grid
 from companion.planner import plan_path
 
-ROOT = Path(__file__).resolve().parents[2]
 PAPER_MAP = ROOT / "config" / "maps" / "paper30.map"
 
 PAPER_TABLE1 = {  # Cai & Deng, Table 1: path length and MATLAB time in two maps

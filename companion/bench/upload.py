@@ -26,7 +26,7 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from companion.bench.core import TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, nearest_rank
+from companion.bench.core import ROOT, TARGETS, Benchmark, BenchOptions, BenchOutput, Progress, Table, Target, nearest_rank
 from companion.grid import GridSpec
 from companion.launch import Launch, free_port
 from companion.mavlink.link import VehicleLink
@@ -34,7 +34,6 @@ from companion.mavlink.mission import MissionItem, waypoint_items
 
 log = logging.getLogger(__name__)
 
-ROOT = Path(__file__).resolve().parents[2]
 CLEAN_SCENARIO = ROOT / "config" / "scenarios" / "open10.toml"
 LOSSY_SCENARIO = ROOT / "tests" / "data" / "link_loss30.toml"
 GRID = GridSpec(rows=10, cols=10, cell_m=1.0, origin_lat=33.8103, origin_lon=-118.3939)
