@@ -33,6 +33,7 @@ from companion.agent.executor import GUARD_PERIOD_S, FishAgent, guard_round
 from companion.busloss import Heard
 from companion.config import ConfigError, FleetConfig, load_fleet
 from companion.fleet import FleetState
+from companion.mavlink.reader import ReaderLoop
 from companion.pacing import Pacer
 from companion.planner import plan_path
 
@@ -80,8 +81,9 @@ class Companion:
         # the bus reader gives way to the fish's planning through it (`companion.pacing`)
         self.pacer = self.bus.pacer if self.bus is not None else Pacer()
         self.heard = Heard()  # the fish of other processes, by their samples (`companion.busloss`)
+        self.readers = ReaderLoop()  # one thread reads every fish's link
         self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard, self.pacer,
-                                 siblings=self.tell_siblings) for f in cfg.fish]
+                                 siblings=self.tell_siblings, readers=self.readers) for f in cfg.fish]
         self.local_ids = {f.id for f in cfg.fish}
         self.stop = threading.Event()
 
@@ -177,6 +179,7 @@ class Companion:
                 a.events.append((kind, payload))
 
     def close(self) -> None:
+        self.readers.close()  # after the agents, which close their links
         if self.bus is not None:
             self.bus.close()
         if self.session is not None:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import socket
+import threading
 import time
 from pathlib import Path
 
@@ -11,6 +13,7 @@ from mavfakes import HOME, UNIX_START, FakeVehicle, until
 from procs import Proc, free_port, free_port_base, python_module
 
 from companion.grid import GridSpec
+from companion.mavlink import connection
 from companion.mavlink import MODE_AUTO, MODE_MANUAL, MODE_POSHOLD, mavlink, mavutil
 from companion.mavlink.link import (
     LINK_LOST_S,
@@ -22,6 +25,7 @@ from companion.mavlink.link import (
     VehicleLink,
 )
 from companion.mavlink.mission import waypoint_items
+from companion.mavlink.reader import ReaderLoop
 
 
 @pytest.fixture
@@ -152,6 +156,69 @@ def test_reconnects_after_the_vehicle_drops_the_connection(vehicle, link):
     heard = link.state.last_heard
     until(lambda: link.state.last_heard > heard, what="messages after the reconnection")
     assert link.upload_mission(waypoint_items([(33.81, -118.39)], HOME, 2.0), timeout_s=5.0).ok
+
+
+# --------------------------------------------------------------------------
+# Many links on one reader loop
+# --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def two_vehicles():
+    vehicles = [FakeVehicle(sysid=1), FakeVehicle(sysid=2)]
+    yield vehicles
+    for v in vehicles:
+        v.close()
+
+
+def test_links_sharing_a_reader_loop_are_all_read_on_its_one_thread(two_vehicles):
+    loop = ReaderLoop("shared")
+    threads: dict[int, set[str]] = {1: set(), 2: set()}
+    try:
+        links = [
+            VehicleLink(v.connection, sysid=v.sysid, readers=loop,
+                        on_position=lambda p, t, i=v.sysid: threads[i].add(threading.current_thread().name))
+            for v in two_vehicles
+        ]  # fmt: skip
+        for lk in links:
+            lk.wait_position(5.0)
+        assert threads == {1: {"shared-reader"}, 2: {"shared-reader"}}
+        links[0].close()  # the other link goes on being read
+        heard = links[1].state.last_heard
+        until(lambda: links[1].state.last_heard > heard, what="link 2 read after link 1 closed")
+        assert links[1].upload_mission(waypoint_items([(33.81, -118.39)], HOME, 2.0), timeout_s=5.0).ok
+        links[1].close()
+    finally:
+        loop.close()
+
+
+def test_a_reconnection_that_hangs_holds_up_no_other_link(two_vehicles, monkeypatch):
+    loop = ReaderLoop("shared")
+    try:
+        first, second = (VehicleLink(v.connection, sysid=v.sysid, readers=loop) for v in two_vehicles)
+        first.wait_heartbeat(5.0)
+        second.wait_heartbeat(5.0)
+        release, attempts = threading.Event(), []
+        connect = socket.create_connection
+
+        def hanging(*args, **kwargs):  # a vehicle's end that does not answer, until released
+            attempts.append(args)
+            release.wait(30.0)
+            return connect(*args, **kwargs)
+
+        monkeypatch.setattr(connection.socket, "create_connection", hanging)
+        two_vehicles[0].drop_client()
+        until(lambda: attempts, what="a connection attempt")
+        heard = second.state.last_heard
+        until(lambda: second.state.last_heard > heard + 1.0, timeout_s=5.0, what="link 2 read for a second")
+        assert second.upload_mission(waypoint_items([(33.81, -118.39)], HOME, 2.0), timeout_s=5.0).ok
+        assert first.counters.reconnects == 0
+        release.set()
+        until(lambda: first.counters.reconnects == 1, timeout_s=10.0, what="link 1 connected again")
+        for lk in (first, second):
+            lk.close()
+    finally:
+        loop.close()
 
 
 def test_open_error_names_the_fish_and_connection():

@@ -38,6 +38,7 @@ from companion.config import FishConfig, FleetConfig
 from companion.fleet import FleetState
 from companion.mavlink import MODE_AUTO, MODE_POSHOLD
 from companion.mavlink.link import LinkError, VehicleLink
+from companion.mavlink.reader import ReaderLoop
 from companion.mavlink.mission import MissionDownloadError
 from companion.pacing import Pacer
 
@@ -58,12 +59,14 @@ class FishAgent:
 
     def __init__(self, cfg: FleetConfig, fish: FishConfig, chart: np.ndarray | None,
                  fleet: FleetState, bus: busmod.Bus | None, heard: Heard | None = None, pacer: Pacer | None = None,
-                 siblings: Callable[[int, str, object], None] | None = None):
+                 siblings: Callable[[int, str, object], None] | None = None, readers: ReaderLoop | None = None):
         """``heard``: when the fish of other processes were last heard (the daemon's dispatcher notes them);
         ``pacer``: what the bus reader gives way to planning through (`companion.pacing`); ``siblings``:
         hands what this fish publishes (its id, the event kind, the payload) to the other fish of this
-        process, which do not read it back from the bus."""
+        process, which do not read it back from the bus; ``readers``: the thread that reads the links
+        of the companion's fish (None: a thread of this fish's own)."""
         self.cfg, self.fish, self.fleet, self.bus = cfg, fish, fleet, bus
+        self.readers = readers
         self.siblings = siblings if siblings is not None else (lambda fish, kind, payload: None)
         self.pacer = pacer if pacer is not None else Pacer()
         self.heard = heard if heard is not None else Heard()
@@ -108,7 +111,7 @@ class FishAgent:
         while self.link is None and not stop.is_set():
             try:
                 self.link = VehicleLink(self.fish.connection, self.fish.id, signing_key=self.fish.signing_key,
-                                        on_position=self._position_heard)
+                                        on_position=self._position_heard, readers=self.readers)
             except LinkError as exc:
                 self.log.warning("%s; retrying", exc)
                 stop.wait(2.0)

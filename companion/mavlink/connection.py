@@ -7,7 +7,7 @@ lock, because pymavlink's encoder and sockets are not thread-safe.
 from __future__ import annotations
 
 import logging
-import select
+import socket
 import threading
 from dataclasses import dataclass
 
@@ -22,6 +22,8 @@ RECV_CHUNK = 4096
 """Bytes read at a time: about 100 messages, so that senders never wait long for the link's lock."""
 RECONNECT_BACKOFF_S = 0.5
 """Pause between reconnection attempts after a connection error."""
+CONNECT_TIMEOUT_S = 5.0
+"""Longest a reconnection attempt waits for the vehicle's end to answer."""
 
 
 class LinkError(Exception):
@@ -78,14 +80,15 @@ class Connection:
 
     def _open(self, ep: Endpoints, baud: int, retries: int, signing_key: bytes | None):
         try:
+            # no autoreconnect: pymavlink would connect again inside a send or a receive, blocking the
+            # thread that happens to be there (the guard's, braking a fish; the one reader of every link);
+            # `reconnect` does, on the reader loop's thread for it
             conn = mavutil.mavlink_connection(
                 self.connection, baud=baud, source_system=ep.own_system, source_component=ep.own_component,
-                autoreconnect=True, retries=retries, reconnect_delay=RECONNECT_BACKOFF_S,
+                autoreconnect=False, retries=retries, reconnect_delay=RECONNECT_BACKOFF_S,
             )  # fmt: skip
         except (OSError, ValueError) as exc:
             raise LinkError(f"{self.name}: cannot open {self.connection}: {exc}") from exc
-        if hasattr(conn, "retries"):
-            conn.retries = 0  # reconnect once per reader turn; the reader paces the attempts
         if signing_key is not None:
             if len(signing_key) != 32:
                 conn.close()
@@ -94,22 +97,11 @@ class Connection:
         log.info("%s: opened %s", self.name, self.connection)
         return conn
 
-    # -- receiving (reader thread) ------------------------------------------
+    # -- receiving (the reader loop's threads) -------------------------------
 
-    def wait_for_input(self) -> bool:
-        """Wait up to `RECV_POLL_S` for input (`RECONNECT_BACKOFF_S` while disconnected).
-
-        Returns whether pymavlink opened a new TCP connection since the last
-        call: the server may treat it as a new client.
-        """
-        fd, reconnected = self._readable_fd()
-        if fd is None:  # disconnected; the next recv reconnects
-            self.closing.wait(RECONNECT_BACKOFF_S)
-        else:
-            select.select([fd], [], [], RECV_POLL_S)
-        return reconnected
-
-    def _readable_fd(self):
+    def readable_fd(self) -> tuple[int | None, bool]:
+        """The file descriptor to wait on (None while a TCP link is disconnected), and whether pymavlink
+        opened a new TCP connection since the last call: the server may treat it as a new client."""
         conn = self._conn
         reconnected = False
         if isinstance(conn, mavutil.mavtcp):
@@ -130,17 +122,64 @@ class Connection:
         fifth of a companion's interpreter. The same parser, version switch and
         bookkeeping (``post_message``) as ``recv_msg``, on up to `RECV_CHUNK`
         bytes at a time.
+
+        A TCP link that the vehicle drops is left disconnected (`reconnect`
+        connects it again): pymavlink would connect again inside ``recv``,
+        and a connection attempt to a host that does not answer blocks for
+        seconds, which must not hold up the thread that reads every link.
         """
         with self._io_lock:
             conn = self._conn
             conn.pre_message()
-            data = conn.recv(RECV_CHUNK)
+            data = self._recv_tcp(conn) if isinstance(conn, mavutil.mavtcp) else conn.recv(RECV_CHUNK)
             if data and conn.first_byte:
                 conn.auto_mavlink_version(data)
             msgs = conn.mav.parse_buffer(data) or []
             for msg in msgs:
                 conn.post_message(msg)
             return msgs
+
+    @staticmethod
+    def _recv_tcp(conn) -> bytes:
+        if conn.port is None:
+            return b""
+        try:
+            data = conn.port.recv(RECV_CHUNK)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:
+            conn.port.close()
+            conn.port = None
+            raise
+        if not data:  # the vehicle closed the connection
+            conn.port.close()
+            conn.port = None
+            raise ConnectionResetError(f"{conn.address}: connection closed by the vehicle")
+        return data
+
+    @property
+    def disconnected(self) -> bool:
+        """Whether this is a TCP link without a connection (`reconnect` is due)."""
+        return isinstance(self._conn, mavutil.mavtcp) and self._conn.port is None
+
+    def reconnect(self) -> None:
+        """Try once to connect a disconnected TCP link again; raise ``OSError`` if that fails.
+
+        Connects outside the link's lock (what pymavlink's own reconnection
+        does not): the reader loop's turn sends the link's heartbeat, and a
+        send must not wait for a connection attempt of up to
+        `CONNECT_TIMEOUT_S`.
+        """
+        if not self.disconnected or self.closing.is_set():
+            return
+        sock = socket.create_connection(self._conn.destination_addr, timeout=CONNECT_TIMEOUT_S)
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        with self._io_lock:
+            if self.closing.is_set() or not self.disconnected:
+                sock.close()
+            else:
+                self._conn.port = sock
 
     # -- sending ------------------------------------------------------------
 

@@ -1,7 +1,8 @@
-"""One MAVLink link to one vehicle: a reader thread, a state snapshot, blocking operations.
+"""One MAVLink link to one vehicle: its reader, a state snapshot, blocking operations.
 
 `VehicleLink` opens any pymavlink connection string (``tcp:``, ``udpin:``,
-``udpout:``, a serial device), and runs one reader thread that
+``udpout:``, a serial device), and has a reader (on a thread of its own, or on
+the one thread that reads all the links of a companion: `ReaderLoop`) that
 
 * receives every message, drops and counts garbage and messages from other
   system ids (`companion.mavlink.reader`);
@@ -68,6 +69,7 @@ from companion.mavlink.reader import (  # noqa: F401 - the timing constants and 
     STREAM_RATES_HZ,
     ConnectRequests,
     Reader,
+    ReaderLoop,
 )
 from companion.mavlink.telemetry import OBSTACLE_QUEUE_SIZE, Telemetry  # noqa: F401
 from companion.mavlink.vehicle_state import (  # noqa: F401 - POSITION_STALE_S is re-exported
@@ -109,6 +111,9 @@ class VehicleLink:
     on_position
         Called on the reader thread with each new position and the fleet clock then (None before the
         first SYSTEM_TIME): for what must not wait for the caller's next look at `state`.
+    readers
+        The `ReaderLoop` to read this link on, shared with other links (a companion's fish); None: one of
+        its own, closed with the link.
 
     Raises
     ------
@@ -130,6 +135,7 @@ class VehicleLink:
         baud: int = 115200,
         connect_retries: int = 3,
         on_position: Callable[[GlobalPosition, float | None], None] | None = None,
+        readers: ReaderLoop | None = None,
     ) -> None:
         self.connection = connection
         self.sysid = sysid
@@ -156,7 +162,9 @@ class VehicleLink:
         self.events: queue.Queue[LinkEvent] = self._reader.events
         self.obstacles: queue.Queue[ObstacleReading] = self._telemetry.obstacles
         self.clock: FleetClock = self._telemetry.clock
-        self._reader.start()
+        self._own_loop = readers is None
+        self._loop = ReaderLoop(f"mavlink-{self.name}") if readers is None else readers
+        self._loop.add(self._reader)
 
     # -- public: state ------------------------------------------------------
 
@@ -271,11 +279,13 @@ class VehicleLink:
         self._commands.set_current(seq, timeout_s)
 
     def close(self) -> None:
-        """Stop the reader thread and close the connection (idempotent; `Connection.close`)."""
+        """Stop reading and close the connection (idempotent; `Connection.close`)."""
         if self._conn.closing.is_set():
             return
         self._conn.closing.set()
-        self._reader.join(timeout_s=5.0)
+        self._loop.remove(self._reader)
+        if self._own_loop:
+            self._loop.close()
         self._conn.close()
         self._telemetry.wake_waiters()
 

@@ -1,6 +1,6 @@
-"""The reader thread of one link: every message in, the link's own periodic traffic out.
+"""The reader of each link: every message in, the link's own periodic traffic out.
 
-The reader
+The reader of a link, run with those of the other links on one thread (`ReaderLoop`),
 
 * receives every message (``select`` then reads until empty), drops and
   counts garbage (pymavlink ``BAD_DATA``) and messages from other system ids
@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import logging
 import queue
+import select
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -27,7 +29,7 @@ from dataclasses import dataclass, field
 
 from companion.mavlink import mavlink
 from companion.mavlink.commands import command_long_msg
-from companion.mavlink.connection import RECONNECT_BACKOFF_S, Connection, LinkCounters
+from companion.mavlink.connection import RECONNECT_BACKOFF_S, RECV_POLL_S, Connection, LinkCounters
 from companion.mavlink.telemetry import Telemetry, is_autopilot
 from companion.mavlink.vehicle_state import LinkEvent
 
@@ -53,6 +55,9 @@ STREAM_RATES_HZ = {
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
 """Rates asked for with SET_MESSAGE_INTERVAL at connect (message id -> Hz)."""
+UNSELECTABLE = -1
+"""`Reader.fd` of a connection pymavlink gives no file descriptor for (a serial port on Windows): it is
+read at every turn of the loop."""
 _CONFIRMING_STREAMS = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE", "SYSTEM_TIME"})
 # LOCAL_POSITION_NED is absent until ArduSub's EKF has an origin, so it cannot confirm the request.
 
@@ -108,14 +113,14 @@ class ConnectRequests:
 
 
 class Reader:
-    """The reader thread of one link (see the module docstring); `start` it once, `join` it after closing.
+    """What one link's reader does (see the module docstring); a `ReaderLoop` runs it.
 
     Parameters
     ----------
     sysid, name
         The vehicle's system id (messages from others are dropped) and how logs name it.
     conn
-        The connection to read from and send on; the thread ends when it is ``closing``.
+        The connection to read from and send on; the loop leaves it alone once it is ``closing``.
     telemetry
         The state that records when the vehicle was last heard.
     requests
@@ -123,9 +128,9 @@ class Reader:
     counters
         The link's counters.
     handlers
-        The handler of each message kind: ``handler(msg, now)``, called on this thread.
+        The handler of each message kind: ``handler(msg, now)``, called on the loop's thread.
     on_lost
-        Called on this thread when the link goes lost, after its event is queued.
+        Called on the loop's thread when the link goes lost, after its event is queued.
     """
 
     def __init__(
@@ -138,40 +143,50 @@ class Reader:
         self.lost = False
         self.counters = counters
         self.foreign_autopilots: set[int] = set()  # system ids of other autopilots heard on this link
-        self._conn = conn
+        self.conn = conn
         self._telemetry = telemetry
         self._requests = requests
         self._handlers = handlers
         self._on_lost = on_lost
         self._next_heartbeat_s = 0.0
-        self._thread = threading.Thread(target=self._run, name=f"mavlink-{name}", daemon=True)
+        self._quiet_until_s = 0.0  # after a connection error, nothing is read before this
 
-    def start(self) -> None:
-        self._thread.start()
+    def fd(self, now: float) -> int | None:
+        """The file descriptor to wait on, `UNSELECTABLE` for a connection without one, None while there
+        is nothing to read (disconnected, closing, pausing after an error); notices a new TCP
+        connection (`_on_reconnect`)."""
+        if now < self._quiet_until_s or self.conn.closing.is_set() or self.conn.disconnected:
+            return None
+        fd, reconnected = self.conn.readable_fd()
+        if reconnected:
+            self._on_reconnect()
+        return UNSELECTABLE if fd is None else fd
 
-    def join(self, timeout_s: float) -> None:
-        self._thread.join(timeout=timeout_s)
+    def turn(self) -> None:
+        """Handle what has arrived (at most `MAX_DRAIN` messages); a connection error pauses the reading
+        for `RECONNECT_BACKOFF_S`, a failing handler is logged: neither ends the link."""
+        try:
+            self._pump()
+        except OSError as exc:  # socket errors; a TCP link is left to the loop's reconnections
+            self.counters.io_errors += 1
+            log.debug("%s: connection error: %s", self.name, exc)
+            self._quiet_until_s = time.monotonic() + RECONNECT_BACKOFF_S
+        except Exception:  # noqa: BLE001 - a bug in one message must not end the link; it is logged
+            self.counters.handler_errors += 1
+            log.exception("%s: error handling input", self.name)
 
-    def _run(self) -> None:
-        while not self._conn.closing.is_set():
-            try:
-                self._pump()
-            except OSError as exc:  # socket errors, failed reconnections
-                self.counters.io_errors += 1
-                log.debug("%s: connection error: %s", self.name, exc)
-                self._conn.closing.wait(RECONNECT_BACKOFF_S)
-            except Exception:  # noqa: BLE001 - a bug in one message must not end the link; it is logged
-                self.counters.handler_errors += 1
-                log.exception("%s: error handling input", self.name)
-            self._periodic(time.monotonic())
+    def reconnect(self) -> None:
+        """One attempt to connect a TCP link the vehicle dropped (on the loop's reconnecting thread)."""
+        try:
+            self.conn.reconnect()
+        except OSError as exc:
+            self.counters.io_errors += 1
+            log.debug("%s: reconnecting to %s: %s", self.name, self.conn.connection, exc)
 
     def _pump(self) -> None:
-        """Wait for input, then handle what has arrived."""
-        if self._conn.wait_for_input():
-            self._on_reconnect()
         handled = 0
         while handled < MAX_DRAIN:
-            msgs = self._conn.recv_msgs()
+            msgs = self.conn.recv_msgs()
             if not msgs:
                 return
             for msg in msgs:
@@ -181,7 +196,7 @@ class Reader:
     def _on_reconnect(self) -> None:
         """A new TCP connection: the server may treat it as a new client, so ask for rates and home again."""
         self.counters.reconnects += 1
-        log.info("%s: reconnected to %s", self.name, self._conn.connection)
+        log.info("%s: reconnected to %s", self.name, self.conn.connection)
         self._requests.reset(time.monotonic())
 
     def _dispatch(self, msg, now: float) -> None:
@@ -212,7 +227,10 @@ class Reader:
             self.events.put(LinkEvent(kind, now))
             self._requests.reset(now)
 
-    def _periodic(self, now: float) -> None:
+    def periodic(self, now: float) -> None:
+        """The link's own traffic and its loss: heartbeat, rate and home requests, "lost" after silence."""
+        if self.conn.closing.is_set():
+            return
         last = self._telemetry.state.last_heard
         if last is not None and not self.lost and now - last > LINK_LOST_S:
             self.lost = True
@@ -222,11 +240,120 @@ class Reader:
             self._on_lost()
         if now >= self._next_heartbeat_s:
             self._next_heartbeat_s = now + HEARTBEAT_PERIOD_S
-            self._conn.send_quietly(_heartbeat_msg())
+            self.conn.send_quietly(_heartbeat_msg())
             self.counters.heartbeats_sent += 1
         if not self.lost:
             for msg in self._requests.due(now):
-                self._conn.send_quietly(msg)
+                self.conn.send_quietly(msg)
+
+
+class ReaderLoop:
+    """One thread that reads every link added to it, and one that connects the dropped TCP links again.
+
+    A thread per link was 64 threads in a 64-fish companion, each woken 30 to 50
+    times a second to read a few messages, each waiting its turn for the
+    interpreter at every wake-up behind the fish's and the guard's threads: a
+    link's telemetry then queued for a second and more. One thread waits on all
+    the links at once (``select``) and reads every link that has input at each
+    wake-up. A connection attempt can block for seconds on a host that does not
+    answer, so it has a thread of its own.
+
+    Parameters
+    ----------
+    name
+        How the threads are named.
+    """
+
+    def __init__(self, name: str = "mavlink") -> None:
+        self._readers: dict[Reader, None] = {}  # in the order added
+        self._lock = threading.RLock()  # held over a turn: `remove` returns once its reader is out of it
+        self._stop = threading.Event()
+        self._wake_r, self._wake_w = socket.socketpair()  # `add` wakes the thread's select with a byte
+        self._wake_r.setblocking(False)
+        self._threads = [
+            threading.Thread(target=self._read, name=f"{name}-reader", daemon=True),
+            threading.Thread(target=self._reconnect, name=f"{name}-reconnect", daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def add(self, reader: Reader) -> None:
+        """Read ``reader``'s link from the next turn on (at once: the thread's wait is cut short)."""
+        with self._lock:
+            self._readers[reader] = None
+        self._wake()
+
+    def remove(self, reader: Reader) -> None:
+        """Stop reading ``reader``'s link; when this returns, none of its handlers is running."""
+        with self._lock:
+            self._readers.pop(reader, None)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop both threads (idempotent)."""
+        self._stop.set()
+        self._wake()
+        for thread in self._threads:
+            if thread is not threading.current_thread():
+                thread.join(timeout=timeout_s)
+        self._wake_r.close()
+        self._wake_w.close()
+
+    def _wake(self) -> None:
+        try:
+            self._wake_w.send(b"w")
+        except OSError:  # closed, or a full buffer: the thread is awake either way
+            pass
+
+    def _read(self) -> None:
+        next_periodic_s = 0.0
+        while not self._stop.is_set():
+            waiting, polled = self._waiting(time.monotonic())
+            ready = self._select(waiting)
+            with self._lock:
+                for reader in ready + polled:
+                    if reader in self._readers:  # not removed while the thread waited
+                        reader.turn()
+                now = time.monotonic()
+                if now >= next_periodic_s:
+                    next_periodic_s = now + RECV_POLL_S
+                    for reader in self._readers:
+                        reader.periodic(now)
+
+    def _waiting(self, now: float) -> tuple[dict[int, Reader], list[Reader]]:
+        """The readers to wait on (fd -> reader) and those to read at every turn (no fd)."""
+        waiting: dict[int, Reader] = {}
+        polled: list[Reader] = []
+        with self._lock:
+            for reader in self._readers:
+                fd = reader.fd(now)
+                if fd == UNSELECTABLE:
+                    polled.append(reader)
+                elif fd is not None:
+                    waiting[fd] = reader
+        return waiting, polled
+
+    def _select(self, waiting: dict[int, Reader]) -> list[Reader]:
+        """The readers of ``waiting`` with input, after at most `RECV_POLL_S` (less when woken)."""
+        wake = self._wake_r.fileno()
+        try:
+            ready, _, _ = select.select([wake, *waiting], [], [], RECV_POLL_S)
+        except (OSError, ValueError) as exc:  # a socket closed under the loop: the next turn leaves it out
+            log.debug("select: %s", exc)
+            self._stop.wait(RECV_POLL_S)
+            return []
+        if wake in ready:
+            try:
+                self._wake_r.recv(4096)
+            except OSError:
+                pass
+        return [waiting[fd] for fd in ready if fd != wake]
+
+    def _reconnect(self) -> None:
+        while not self._stop.wait(RECONNECT_BACKOFF_S):
+            with self._lock:
+                dropped = [reader for reader in self._readers if reader.conn.disconnected]
+            for reader in dropped:  # outside the lock: an attempt may block for seconds
+                reader.reconnect()
 
 
 def _heartbeat_msg():
