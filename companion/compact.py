@@ -32,11 +32,14 @@ the cell before::
                    (bit i: first id + 1 + i); per id s (its seq - this plan's seq)
       tag:         HMAC-SHA256 under the fleet key of the fleet name, a zero
                    byte and everything before the tag, first 16 bytes
-    pose:  0x22, u stamp_ms, s lat * 1e7, s lon * 1e7, s depth cm,
+    pose:  0x24, u stamp_ms, s (lat - the grid's origin lat) * 1e7,
+           s (lon - the grid's origin lon) * 1e7, s depth cm,
            u heading in 0.1 degree + 1 (0: none), s row, s col,
            s velocity north cm/s, s velocity east cm/s,
            flags (bits 0-2 state, 3 link lost, 4 armed, 5 mode), [u mode];
-           0x21: the same without the velocity (a pose that has none)
+           0x23: the same without the velocity (a pose that has none)
+      lat and lon are MAVLink's 1e-7 degree, from the grid's north-west corner (itself rounded to
+      1e-7 degree): 2 bytes each on a grid of up to about 80 m, where the whole value takes 5
 
 The compact plan does not carry the planner's diagnostics (``planner`` is
 empty) and the receiver computes the waypoints' positions and ``length_m``
@@ -55,8 +58,8 @@ from companion.bus import MOVING, SCHEMA_POSE, PayloadError, Plan, validate_pose
 from companion.grid import Cell, GridSpec, centre, path_length
 from companion.track import Stop, timed_track
 
-PLAN_FORMAT, POSE_FORMAT = 0x11, 0x22  # the first byte of each
-POSE_FORMAT_STILL = 0x21  # a pose without its velocity
+PLAN_FORMAT, POSE_FORMAT = 0x11, 0x24  # the first byte of each
+POSE_FORMAT_STILL = 0x23  # a pose without its velocity
 STATUSES = ("planned", "no_path", "holding", "reached")
 POSE_STATES = ("connecting", "waiting_position", "running", "holding", "reached", "lost")
 ORIGIN_STEPS = 1024  # the origin to 1/1024 cell: 1 mm on a 1 m grid, and exact in binary floating point
@@ -412,14 +415,15 @@ def _read_round(r: _Reader, seq: int) -> dict[str, int]:
 # --------------------------------------------------------------------------
 
 
-def encode_pose(d: dict) -> bytes:
-    """The compact form of a ``shoal.pose/1`` dict (`companion.bus.pose_payload`)."""
+def encode_pose(d: dict, spec: GridSpec) -> bytes:
+    """The compact form of a ``shoal.pose/1`` dict (`companion.bus.pose_payload`) on the fleet's grid."""
     w = _Writer()
     with_velocity = "vn" in d
+    lat0, lon0 = _origin_e7(spec)
     w.buf.append(POSE_FORMAT if with_velocity else POSE_FORMAT_STILL)
     w.u(to_ms(d["stamp"]))
-    w.s(round(d["lat"] * 1e7))
-    w.s(round(d["lon"] * 1e7))
+    w.s(round(d["lat"] * 1e7) - lat0)
+    w.s(round(d["lon"] * 1e7) - lon0)
     w.s(round(d["depth"] * 100))
     w.u(0 if d["heading"] is None else round(d["heading"] * 10) % 3600 + 1)
     w.s(d["row"])
@@ -435,8 +439,9 @@ def encode_pose(d: dict) -> bytes:
     return bytes(w.buf)
 
 
-def decode_pose(data: bytes, fleet: str, fish: int) -> dict:
-    """The ``shoal.pose/1`` dict of a compact pose heard on fish ``fish``'s key (validated)."""
+def decode_pose(data: bytes, fleet: str, fish: int, spec: GridSpec) -> dict:
+    """The ``shoal.pose/1`` dict of a compact pose heard on fish ``fish``'s key (validated), on the
+    fleet's grid ``spec``."""
     r = _Reader(data, f"compact pose of fish {fish}")
     form = r.byte()
     if form not in (POSE_FORMAT, POSE_FORMAT_STILL):
@@ -448,10 +453,16 @@ def decode_pose(data: bytes, fleet: str, fish: int) -> dict:
         raise CompactError(f"{r.what}: state {flags & 7} is not one of 0..{len(POSE_STATES) - 1}")
     mode = r.u() if flags & 32 else None
     r.end()
-    d = {"schema": SCHEMA_POSE, "fleet": fleet, "fish": fish, "stamp": stamp_ms / 1000.0, "lat": lat / 1e7,
-         "lon": lon / 1e7, "depth": depth / 100.0, "heading": None if heading == 0 else (heading - 1) / 10.0,
+    lat0, lon0 = _origin_e7(spec)
+    d = {"schema": SCHEMA_POSE, "fleet": fleet, "fish": fish, "stamp": stamp_ms / 1000.0,
+         "lat": (lat + lat0) / 1e7, "lon": (lon + lon0) / 1e7, "depth": depth / 100.0, "heading": None if heading == 0 else (heading - 1) / 10.0,
          "row": row, "col": col, "state": POSE_STATES[flags & 7], "link": "lost" if flags & 8 else "ok",
          "armed": bool(flags & 16), "mode": mode}
     if velocity is not None:
         d["vn"], d["ve"] = velocity
     return validate_pose(d)
+
+
+def _origin_e7(spec: GridSpec) -> tuple[int, int]:
+    """The grid's north-west corner in MAVLink's 1e-7 degree: what a compact pose's position is from."""
+    return round(spec.origin_lat * 1e7), round(spec.origin_lon * 1e7)

@@ -151,10 +151,11 @@ def test_a_pose_is_about_a_tenth_of_its_json():
     pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 7, "stamp": T0 + 0.25, "lat": 33.8101234,
             "lon": -118.3898765, "depth": 2.0, "heading": 271.4, "row": 12, "col": 40, "state": "running",
             "link": "ok", "armed": True, "mode": 3}
-    data = compact.encode_pose(pose)
-    assert compact.decode_pose(data, "demo", 7) == pose
-    # format 1, stamp 6, lat 5, lon 5, depth 2, heading 2, row 1, col 1, flags 1, mode 1
-    assert len(data) == 25
+    data = compact.encode_pose(pose, SPEC)
+    assert compact.decode_pose(data, "demo", 7, SPEC) == pose
+    # format 1, stamp 6, lat 2 and lon 2 (1234 and 1235 in 1e-7 degree from the grid's corner), depth 2,
+    # heading 2, row 1, col 1, flags 1, mode 1
+    assert len(data) == 19
     assert len(bus.encode(pose)) > 8 * len(data)
 
 
@@ -162,17 +163,29 @@ def test_a_pose_with_its_velocity_keeps_it_to_the_cm_per_s():
     pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 7, "stamp": T0 + 0.25, "lat": 33.8101234,
             "lon": -118.3898765, "depth": 2.0, "heading": 271.4, "vn": -0.03, "ve": 0.79, "row": 12, "col": 40,
             "state": "running", "link": "ok", "armed": True, "mode": 3}
-    data = compact.encode_pose(pose)
+    data = compact.encode_pose(pose, SPEC)
     assert data[0] == compact.POSE_FORMAT
-    assert compact.decode_pose(data, "demo", 7) == pose
-    assert len(data) == 25 + 1 + 2  # velocity north -3 cm/s (1 byte), east 79 cm/s (2 bytes)
+    assert compact.decode_pose(data, "demo", 7, SPEC) == pose
+    assert len(data) == 19 + 1 + 2  # velocity north -3 cm/s (1 byte), east 79 cm/s (2 bytes)
 
 
 def test_a_pose_without_heading_or_mode_and_a_lost_link():
     pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 2, "stamp": T0, "lat": -0.5, "lon": 179.9,
             "depth": 0.0, "heading": None, "row": -1, "col": 3, "state": "lost", "link": "lost",
             "armed": False, "mode": None}
-    assert compact.decode_pose(compact.encode_pose(pose), "demo", 2) == pose
+    assert compact.decode_pose(compact.encode_pose(pose, SPEC), "demo", 2, SPEC) == pose
+
+
+@given(st.integers(-900_000_000, 900_000_000), st.integers(-1_800_000_000, 1_800_000_000),
+       st.floats(-89.0, 89.0), st.floats(-179.0, 179.0), st.booleans())
+def test_a_pose_anywhere_decodes_to_exactly_its_json_on_any_grid(lat_e7, lon_e7, lat0, lon0, moving):
+    spec = GridSpec(rows=64, cols=64, cell_m=1.0, origin_lat=lat0, origin_lon=lon0)
+    pose = {"schema": bus.SCHEMA_POSE, "fleet": "demo", "fish": 9, "stamp": T0 + 0.125, "lat": lat_e7 / 1e7,
+            "lon": lon_e7 / 1e7, "depth": 1.5, "heading": 12.3, "row": 3, "col": 4, "state": "running",
+            "link": "ok", "armed": True, "mode": 3}
+    if moving:
+        pose["vn"], pose["ve"] = 0.5, -0.25
+    assert compact.decode_pose(compact.encode_pose(pose, spec), "demo", 9, spec) == pose
 
 
 # ---- bad input ---------------------------------------------------------------
@@ -343,7 +356,7 @@ def test_a_bad_compact_payload_is_counted_and_the_bus_goes_on(two_sessions):
     writer = thinbus.ThinBus(sa, "demo", SPEC, write=True)
     wait_for_route(sa, sb)
     sa.put(bus.key("demo", 4, "cplan"), b"\x11\x00")
-    sa.put(bus.key("demo", 4, "cpose"), b"\x21" + b"\xff" * 12)
+    sa.put(bus.key("demo", 4, "cpose"), b"\x23" + b"\xff" * 12)
     writer.publish("pose", pose)
     assert next_message(reader, "pose").data == pose  # the JSON form
     assert next_message(reader, "pose").data == pose  # and the compact one, after the two bad ones
@@ -366,7 +379,7 @@ def test_a_plan_that_is_not_quantized_goes_out_as_json_only(two_sessions, caplog
     reader.close()
 
 
-def test_a_plan_repeats_compact_once_and_as_json_every_time(two_sessions):
+def test_a_plan_repeats_compact_only_once_after_a_fish_joined_and_as_json_every_time(two_sessions):
     sa, sb = two_sessions
     writer, reader = thinbus.ThinBus(sa, "demo", SPEC, write=True), bus.Bus(sb, "demo")
     counts = {}
@@ -374,9 +387,14 @@ def test_a_plan_repeats_compact_once_and_as_json_every_time(two_sessions):
         {str(s.key_expr)[-5:]: counts.get(str(s.key_expr)[-5:], 0) + 1}))
     wait_for_route(sa, sb)
     plan = moving_plan([(0, 0), (0, 4)], T0)
-    for repeat in range(4):
+    for repeat in range(4):  # nobody joined: the compact form goes out once
         writer.publish_plan(plan, repeat)
-    wait_until(lambda: counts == {"/plan": 4, "cplan": 2})
+    wait_until(lambda: counts == {"/plan": 4, "cplan": 1})
+    reader.announce(5)  # a fish of the other session joins
+    assert next_message(writer, "alive").fish == 5
+    for repeat in range(4):  # its session may not have had the first put: the first repeat goes out too
+        writer.publish_plan(plan, repeat)
+    wait_until(lambda: counts == {"/plan": 8, "cplan": 3})
     raw.undeclare()
     writer.close()
     reader.close()
