@@ -541,6 +541,26 @@ def test_while_its_replan_is_under_way_a_fish_stops_for_a_fish_in_its_way_and_re
     assert kinds(done) == ["PlanRoute"] and stuck in done[0].respected
 
 
+def test_while_its_replan_is_under_way_a_fish_stops_at_the_tick_it_comes_near_a_still_fish_ahead(tmp_path):
+    f = fish_2_after_fish_1(tmp_path)  # swimming east along row 2 at 0.8 cells/s
+    stuck = Plan("t", 1, 7, T0, "no_path", (2, 6), (9, 4), ((2, 6),), (T0,))
+    f.fleet.update_plan(stuck)
+    f.core.mem.last["fleet"] = f.view().mono_s  # the fleet check every 2 s has just been
+    assert f.run(f.handle(ev.PlanHeard, stuck)) == []  # 5.5 cells ahead: a replan, no stop yet
+    f.t = 0.25
+    (route,) = f.handle(ev.ClockTick)
+    assert isinstance(route, ev.PlanRoute) and f.core.voyage.working == "planning"
+    f.t, f.rc = 1.0, (2.5, 1.3)  # the planning takes long; 4.7 cells ahead: still nothing
+    assert kinds(f.run(f.handle(ev.PeriodicTick))) == ["PublishPose"]
+    f.t, f.rc = 5.1, (2.5, 4.6)  # its plan enters [2, 6] in 2.4 s, under 2 cells of swimming; and the
+    # fleet check every 2 s has just been
+    f.core.mem.last["fleet"] = f.view().mono_s - 0.1
+    done = f.run(f.handle(ev.PeriodicTick))
+    # (after the 2 s repeat of its plan) stopped, its hold published
+    assert kinds(done) == ["PublishPlan", "Stop", "PublishPlan", "PublishStatus", "PublishStatus", "PublishPose"]
+    assert done[1].why == "fish 1 no_path at [2, 6], 2.4 s ahead" and done[2].plan.status == "holding"
+
+
 def test_a_replan_is_timed_from_when_the_fish_is_expected_to_set_off_and_published_from_when_it_does(tmp_path):
     f = fish_2_after_fish_1(tmp_path)
     took(f, 0.3, 1.0, 0.2)  # 1.5 s from planning to setting off

@@ -7,6 +7,7 @@ publishes it (velocity in m/s, north and east). The companion's guard thread ask
 and hands the fish's core `GuardTripped`; here the test does.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -173,13 +174,14 @@ def test_the_guard_watches_the_vehicle_that_swims_whatever_the_fish_state_or_its
 class _Watched:
     """What `guard_round` reads of an agent, and the brakes it asks for."""
 
-    def __init__(self, fish, here, v, everyone, fleet_s=T0):
+    def __init__(self, fish, here, v, everyone, fleet_s=T0, leg=None):
         self.fish = type("F", (), {"id": fish})()
         self.view = type("V", (), {"clock_rate": 1.0, "fleet_s": fleet_s})()
         self.motion, self.braked = (here, np.array(v), 1.0), []
         self.asked_at = []  # the fleet times the round asked `others` for
-        self.core = type("C", (), {"guard": type("G", (), {"others": staticmethod(
-            lambda view, now=None: self.asked_at.append(now) or everyone)})()})()
+        self.core = type("C", (), {"guard": type("G", (), {
+            "others": staticmethod(lambda view, now=None: self.asked_at.append(now) or everyone),
+            "next_leg": staticmethod(lambda view, here, v, horizon_s: leg)})()})()
 
     def watched(self, now):
         return self.view, self.motion
@@ -215,3 +217,37 @@ def test_a_fish_whose_link_reads_behind_is_looked_at_from_where_it_is_by_now():
     three = _Watched(3, (0.0, 0.0), (0.0, 0.8), everyone)  # its link up to date: it is at (0, 0)
     guard_round([three, one, two], between_s=0.1)
     assert three.braked == []
+
+
+def test_a_guard_round_checks_the_leg_after_a_turn_within_the_horizon():
+    # fish 1 swims east at 0.8 cells/s and turns south at a waypoint 0.4 cells ahead (0.5 s); fish 9
+    # stands a cell south of that waypoint: straight on, fish 1 passes it a cell off; after the
+    # turn, 0.5 s on its 1 s horizon, it comes 0.6 cells near it
+    everyone = (np.array([1, 9]), np.array([[0.0, 0.0], [1.0, 0.4]]), np.array([[0.0, 0.8], [0.0, 0.0]]))
+    leg = (0.5, (0.0, 0.4), np.array([0.8, 0.0]))
+    one = _Watched(1, (0.0, 0.0), (0.0, 0.8), everyone, leg=leg)
+    guard_round([one], between_s=0.0)
+    assert one.braked == ["fish 9 0.60 cells off in 1.0 s"]
+    one = _Watched(1, (0.0, 0.0), (0.0, 0.8), everyone)  # no turn
+    guard_round([one], between_s=0.0)
+    assert one.braked == []
+
+
+def test_the_next_leg_is_the_missions_after_the_item_the_vehicle_swims_to(tmp_path):
+    f = running_fish_2(tmp_path)  # at (2.5, 1.5), swimming east at 0.8 cells/s
+    route = f.core.mem.route
+    # items: home, (2.5, 0.5) behind it, (2.5, 2.0) half a cell ahead, then south to (6.5, 2.0)
+    f.core.mem.route = dataclasses.replace(route, items=((0.0, 0.0), (2.5, 0.5), (2.5, 2.0), (6.5, 2.0)))
+    guard = f.core.guard
+    f.mission_current = 2
+    here, v, horizon_s = guard.under_way(f.view())
+    t, item, way = guard.next_leg(f.view(), here, v, horizon_s)
+    assert (t, item, tuple(way)) == (pytest.approx(0.625), (2.5, 2.0), (0.8, 0.0))  # rows count southwards
+    put_pose(f, 1, (3.5, 2.0), 0.0, 0.0)  # standing a cell south of the turn: a cell off straight on
+    assert f.core.guard.tripped(f.view()) == "fish 1 0.70 cells off in 1.0 s"
+    f.mission_current = 1  # the item behind it: not swimming towards it
+    assert guard.next_leg(f.view(), here, v, horizon_s) is None
+    f.mission_current = 3  # the last item: no leg after it
+    assert guard.next_leg(f.view(), here, v, horizon_s) is None
+    f.mission_current = 2
+    assert guard.next_leg(f.view(), here, v, 0.6) is None  # not there within the horizon

@@ -270,13 +270,15 @@ class FishCore:
         if self.mem.plan is not None and now - self.mem.last["plan"] >= PLAN_REPEAT_S:
             # the same plan again (same seq): JSON subscribers that joined, or whose link came up, since
             # it was first published have it without a query (a peer reconnects seconds after a restart);
-            # readers drop the duplicate. The compact form repeats only once (`companion.thinbus`)
+            # readers drop the duplicate. The compact form repeats once at most (`companion.thinbus`)
             self.mem.last["plan"] = now
             self.mem.plan_repeats += 1
             actions.append(ev.PublishPlan(self.mem.plan, repeat=self.mem.plan_repeats))
         if now - self.mem.last["fleet"] >= FLEET_CHECK_S:
             self.mem.last["fleet"] = now
             actions += self.hazards.recheck_fleet(view)
+        elif self.voyage.working is not None:
+            actions += self.hazards.recheck_still(view)
         if now - self.mem.last["status"] >= STATUS_PERIOD_S:
             actions.append(self.mem.status(view))
         to_bus = now - self.mem.last["pose"] >= POSE_PERIOD_S

@@ -428,8 +428,17 @@ def guard_round(agents: list[FishAgent], between_s: float = GUARD_PERIOD_S) -> N
     v = np.array([m[1] for _, (_, m) in watched])
     behind = np.clip(fleet_now - clocks, 0.0, POSE_MAX_AGE_S)  # fleet s, as the velocities are per fleet s
     here = np.array([m[0] for _, (_, m) in watched]) + v * behind[:, None]
-    found = closing(np.array([a.fish.id for a, _ in watched]), here, v,
-                    np.array([m[2] + late * view.clock_rate for _, (view, m) in watched]), ids, there, w)
+    horizon = np.array([m[2] + late * view.clock_rate for _, (view, m) in watched])
+    found = closing(np.array([a.fish.id for a, _ in watched]), here, v, horizon, ids, there, w)
+    # and those that turn at their next waypoint within the horizon, on the leg after it
+    legs = [(i, leg) for i, ((a, (view, _)), hit) in enumerate(zip(watched, found)) if hit is None
+            for leg in (a.core.guard.next_leg(view, tuple(here[i]), v[i], horizon[i]),) if leg is not None]
+    if legs:
+        turns = closing(np.array([watched[i][0].fish.id for i, _ in legs]), np.array([leg[1] for _, leg in legs]),
+                        np.array([leg[2] for _, leg in legs]), np.array([horizon[i] - leg[0] for i, leg in legs]),
+                        ids, there, w, np.array([leg[0] for _, leg in legs]))
+        for (i, _), hit in zip(legs, turns):
+            found[i] = hit
     for (a, _), hit in zip(watched, found):
         if hit is not None:
             a.brake(why_tripped(hit), now)

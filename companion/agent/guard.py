@@ -18,6 +18,12 @@ pose moved on from when it was taken), over the time its stop takes,
     t*    = clamp(-(d0 . w) / |w|^2, 0, H)
     d_min = |d(t*)|
 
+A vehicle that reaches its mission's next waypoint within H turns there: from
+then on, for the rest of H, it is checked swimming the next leg at its cruise
+speed, against the others moved on to that moment (`Guard.next_leg`); a route
+that turns at a waypoint next to a fish standing still would otherwise be seen
+heading for that fish only once it had turned, too late to stop short of it.
+
 When d_min < `GUARD_CELLS` and they close (d0 . w < 0), the vehicle is asked
 for POSHOLD at once, and the fish's core then stops it (`Guard.on_tripped`),
 publishes its hold and replans round the other; a fish moving away, or
@@ -57,24 +63,28 @@ KEEP_OFF_CELLS = GUARD_CELLS + 0.15
 
 
 def closing(own: np.ndarray, here: np.ndarray, v: np.ndarray, horizon_s: np.ndarray,
-            ids: np.ndarray, there: np.ndarray, w: np.ndarray) -> list[tuple[int, float, float] | None]:
+            ids: np.ndarray, there: np.ndarray, w: np.ndarray,
+            after_s: np.ndarray | None = None) -> list[tuple[int, float, float] | None]:
     """For each of n fish (ids ``own``, at ``here``, velocity ``v``: n x 2, cells and cells/s; horizons
     ``horizon_s``) the nearest approach under `GUARD_CELLS` to the m fish (``ids``, ``there``, ``w``)
     within `GUARD_RANGE_CELLS` that it closes on, as (that fish, d_min in cells, t* in fleet s), or
-    None: every fish of a companion at once.
+    None: every fish of a companion at once. ``after_s``: each of the n is where ``here`` says that
+    many fleet seconds from now (a leg after a turn), the others moved on by as much, and t* counts
+    from now.
 
     >>> ids, there = np.array([1, 2]), np.array([[0.0, 0.0], [0.0, 3.0]])
     >>> closing(ids, there, np.array([[0.0, 1.0], [0.0, -1.0]]), np.array([1.0, 2.0]), ids, there,
     ...         np.array([[0.0, 1.0], [0.0, -1.0]]))  # head-on: they meet in 1.5 s
     [None, (1, 0.0, 1.5)]
     """
-    k, d, t = _closing(own.astype(np.int64), here.astype(float), v.astype(float), horizon_s.astype(float),
+    after_s = np.zeros(len(own)) if after_s is None else after_s.astype(float)
+    k, d, t = _closing(own.astype(np.int64), here.astype(float), v.astype(float), horizon_s.astype(float), after_s,
                        ids.astype(np.int64), there.astype(float), w.astype(float), GUARD_RANGE_CELLS, GUARD_CELLS)
-    return [(int(ids[k[i]]), float(d[i]), float(t[i])) if k[i] >= 0 else None for i in range(len(own))]
+    return [(int(ids[k[i]]), float(d[i]), float(after_s[i] + t[i])) if k[i] >= 0 else None for i in range(len(own))]
 
 
 @njit(cache=True)
-def _closing(own, here, v, horizon_s, ids, there, w, range_cells, guard_cells):
+def _closing(own, here, v, horizon_s, after_s, ids, there, w, range_cells, guard_cells):
     """`closing`'s pairs, compiled: an array computation of numpy's let the interpreter go at every
     step on 64 x 64 pairs, and the guard thread queued for it again behind a companion's 200 threads
     each time (a round took up to half a second). This keeps it, as the kernel runs in microseconds."""
@@ -82,7 +92,8 @@ def _closing(own, here, v, horizon_s, ids, there, w, range_cells, guard_cells):
     best_k, best_d, best_t = np.full(n, -1, np.int64), np.full(n, np.inf), np.zeros(n)
     for i in range(n):
         for j in range(m):
-            d0r, d0c = there[j, 0] - here[i, 0], there[j, 1] - here[i, 1]
+            d0r = there[j, 0] + w[j, 0] * after_s[i] - here[i, 0]
+            d0c = there[j, 1] + w[j, 1] * after_s[i] - here[i, 1]
             wr, wc = w[j, 0] - v[i, 0], w[j, 1] - v[i, 1]
             dw = d0r * wr + d0c * wc
             if ids[j] == own[i] or dw >= 0.0 or d0r * d0r + d0c * d0c >= range_cells * range_cells:
@@ -97,7 +108,7 @@ def _closing(own, here, v, horizon_s, ids, there, w, range_cells, guard_cells):
 def warm_up() -> None:
     """Compile the guard's kernel, or load it from numba's cache, now rather than at the first check."""
     one = np.zeros((1, 2))
-    _closing(np.zeros(1, np.int64), one, one, np.zeros(1), np.ones(1, np.int64), one, one, 1.0, 1.0)
+    _closing(np.zeros(1, np.int64), one, one, np.zeros(1), np.zeros(1), np.ones(1, np.int64), one, one, 1.0, 1.0)
 
 
 def moving(view: ev.VehicleView) -> bool:
@@ -135,8 +146,30 @@ class Guard:
     def tripped(self, view: ev.VehicleView) -> str | None:
         """Why the fish must stop now, under way (a fish it is about to come within `GUARD_CELLS` of), or None."""
         motion = self.under_way(view)
-        found = None if motion is None else self._closing(view, *motion)
+        if motion is None:
+            return None
+        found = self._closing(view, *motion)
+        leg = None if found is not None else self.next_leg(view, *motion)
+        if leg is not None:
+            found = self._closing(view, leg[1], leg[2], motion[2] - leg[0], leg[0])
         return None if found is None else why_tripped(found)
+
+    def next_leg(self, view: ev.VehicleView, here: Point, v: np.ndarray,
+                 horizon_s: float) -> tuple[float, Point, np.ndarray] | None:
+        """The leg after the mission item the vehicle swims to, when it gets there within ``horizon_s``:
+        (fleet s until then, the item's place, the velocity on the next leg at its cruise speed in
+        cells/s), or None (no next leg, not swimming towards the item, not there in time)."""
+        route, current = self.mem.route, view.state.mission_current
+        if route is None or current is None or not 1 <= current < len(route.items) - 1:
+            return None
+        item, after = np.array(route.items[current]), np.array(route.items[current + 1])
+        to_item, way, speed = item - np.array(here), after - item, math.hypot(*v)
+        if speed == 0.0 or to_item @ v <= 0.0 or not way.any():
+            return None
+        t = math.hypot(*to_item) / speed
+        if t >= horizon_s:
+            return None
+        return t, (float(item[0]), float(item[1])), way / math.hypot(*way) / self.mem.sec_per_cell
 
     def on_tripped(self, e: ev.GuardTripped) -> list:
         """Stop (confirmed, and the hold published, `Voyage.on_stopped`) and replan from where it stands;
@@ -196,10 +229,11 @@ class Guard:
         w = rows[:, 2:4] * np.array([-1.0, 1.0]) / self.mem.spec.cell_m  # rows count southwards
         return ids[keep], (rows[:, 0:2] - self._origin) * self._per_deg + w * np.clip(age, 0.0, None)[:, None], w
 
-    def _closing(self, view: ev.VehicleView, here: Point, v: np.ndarray, horizon_s: float):
-        """`closing` for this fish at ``here`` swimming at ``v`` (cells/s)."""
+    def _closing(self, view: ev.VehicleView, here: Point, v: np.ndarray, horizon_s: float, after_s: float = 0.0):
+        """`closing` for this fish at ``here`` swimming at ``v`` (cells/s), ``after_s`` from now."""
         ids, there, w = self.others(view)
-        return closing(np.array([self.mem.fish.id]), np.array([here]), v[None, :], np.array([horizon_s]), ids, there, w)[0]
+        return closing(np.array([self.mem.fish.id]), np.array([here]), v[None, :], np.array([horizon_s]), ids, there,
+                       w, np.array([after_s]))[0]
 
 
 def why_tripped(found: tuple[int, float, float]) -> str:

@@ -216,6 +216,19 @@ class Hazards:
                 return actions
         return []
 
+    def recheck_still(self, view: ev.VehicleView) -> list:
+        """The plans of the fish that stand still against this fish's, at every tick while its replan is
+        under way: the route it swims meanwhile may run into one of them sooner than the replan ends
+        (an upload that took 0.1 s last time can take 6 s on a loaded link), and the fleet check every
+        `FLEET_CHECK_S` then stops it up to that much later than `react_to` would."""
+        if self.mem.plan is None or self.mem.state != FishState.RUNNING:
+            return []
+        for other in self.fleet.latest_plans(exclude=self.mem.fish.id):
+            actions = [] if other.moving else self.on_plan_heard(ev.PlanHeard(view, other))
+            if actions:
+                return actions
+        return []
+
     def _check_conflict(self, view: ev.VehicleView, other: bus.Plan) -> list:
         # against that fish's latest plan: one that replans every few tenths of a second must not have
         # each of its plans skipped because the next is in by the time this one is read

@@ -81,6 +81,7 @@ class Route:
     track: list[Cell]  # cells the mission sweeps (the band round its segments)
     schedule: Schedule | None  # when the fish should be at each waypoint
     last_seq: int  # the mission's last item
+    items: tuple[Point, ...] = ()  # where each item of the mission is, (row, col) by seq; item 0 is home's
 
 
 class FishMemory:
@@ -121,6 +122,10 @@ class FishMemory:
     def cell(self, view: ev.VehicleView) -> Cell:
         p = view.state.position
         return self.spec.latlon_to_cell(p.lat, p.lon)
+
+    def mission_points(self, items) -> tuple[Point, ...]:
+        """Where each of the mission ``items`` lies, fractional (row, col), by seq."""
+        return tuple(self.spec.ne_to_rc(*self.spec.latlon_to_ne(i.lat, i.lon)) for i in items)
 
     def position(self, view: ev.VehicleView) -> Point:
         """The fish's fractional (row, col)."""

@@ -242,7 +242,7 @@ class Voyage:
         origin = self.mem.position(view)
         result, swum, late = _set_off(view, self.pending, origin, self.mem.sec_per_cell)
         self.set_off = (origin, late)
-        return self._adopt(view, result, swum, len(self.pending.items) - 1)
+        return self._adopt(view, result, swum, self.pending.items)
 
     def on_stopped(self, e: ev.Stopped) -> list:
         why, observe_s = e.action.why, e.action.observe_s
@@ -293,18 +293,19 @@ class Voyage:
         self.mem.planned_round = None  # not known: fish it runs into give way as if it could not
         first, last = waypoint_times([], [], route, view.fleet_s, self.mem.sec_per_cell)
         swum = stops(route, first, last, origin=self.mem.position(view))
-        actions = self._adopt(view, result, swum, len(items) - 1)
+        actions = self._adopt(view, result, swum, items)
         return actions + self.mem.set_state(view, FishState.RUNNING,
                                          f"resumed the vehicle's mission at item {current} of {len(items) - 1}, "
                                          f"plan {self.mem.seq}, nothing uploaded")
 
-    def _adopt(self, view: ev.VehicleView, result: PlanResult, swum, last_seq: int) -> list:
-        """Make ``result``, swum along the stops ``swum``, the fish's route and publish it."""
+    def _adopt(self, view: ev.VehicleView, result: PlanResult, swum, items) -> list:
+        """Make ``result``, swum along the stops ``swum`` as the mission ``items``, the fish's route and publish it."""
         # the published track is swept from the quantized stops, as every receiver of the compact form sweeps it
         stamp, stops = compact.quantize(view.fleet_s, swum)
         plan = bus.route_plan(self.cfg.fleet, self.mem.fish.id, self.mem.next_seq(), stamp, result, self.mem.goal,
                               self.mem.spec, stops, self.mem.replans, self.mem.planned_round)
-        self.mem.route = Route(plan, list(plan.cells), Schedule(list(stops)), last_seq)
+        self.mem.route = Route(plan, list(plan.cells), Schedule(list(stops)), len(items) - 1,
+                               self.mem.mission_points(items))
         return [self.mem.publish(view, plan)]
 
     def replan_if_conflicting(self, view: ev.VehicleView, why: str) -> None:
