@@ -42,6 +42,12 @@ _RECORDS: queue.SimpleQueue = queue.SimpleQueue()  # log records on their way to
 
 
 GUARD_REPORT_S = 30.0
+# Links read by one thread (`ReaderLoop`). A thread per link was 64 threads each waking 30 to 50 times a
+# second, each wake-up waiting for the interpreter. One thread for all 64 made each link wait for all the
+# others: in the 64-fish ring uploads took 2.6 s in the median (each item's answer waits for the thread),
+# and now and then the first seven or nine links went silent together for 3 s (lost, then back), a turn
+# of the thread held up at a later link. Eight threads of eight links each.
+LINKS_PER_READER = 8
 
 
 def warm_kernels() -> None:
@@ -81,9 +87,11 @@ class Companion:
         # the bus reader gives way to the fish's planning through it (`companion.pacing`)
         self.pacer = self.bus.pacer if self.bus is not None else Pacer()
         self.heard = Heard()  # the fish of other processes, by their samples (`companion.busloss`)
-        self.readers = ReaderLoop()  # one thread reads every fish's link
+        # a reader thread for every `LINKS_PER_READER` fish's links
+        self.readers = [ReaderLoop(f"mavlink-{i}") for i in range(-(-len(cfg.fish) // LINKS_PER_READER))]
         self.agents = [FishAgent(cfg, f, chart, self.fleet_state, self.bus, self.heard, self.pacer,
-                                 siblings=self.tell_siblings, readers=self.readers) for f in cfg.fish]
+                                 siblings=self.tell_siblings, readers=self.readers[i // LINKS_PER_READER])
+                       for i, f in enumerate(cfg.fish)]
         self.local_ids = {f.id for f in cfg.fish}
         self.stop = threading.Event()
 
@@ -179,7 +187,8 @@ class Companion:
                 a.events.append((kind, payload))
 
     def close(self) -> None:
-        self.readers.close()  # after the agents, which close their links
+        for readers in self.readers:  # after the agents, which close their links
+            readers.close()
         if self.bus is not None:
             self.bus.close()
         if self.session is not None:

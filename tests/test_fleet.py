@@ -182,6 +182,21 @@ def test_a_companion_serving_some_fish_ranks_the_others_by_the_fleet_config(tmp_
     assert alone.fleet_state.priority(2) == 2  # unknown fish: priority = id
 
 
+def test_a_companion_reads_every_eight_fish_links_on_a_thread_of_their_own(tmp_path):
+    from companion.config import load_fleet
+    from companion.daemon import Companion
+
+    (tmp_path / "fleet.toml").write_text(
+        '[grid]\nrows = 9\ncols = 9\ncell_m = 1.0\norigin = [33.8, -118.4]\ndepth_m = 2.0\n' + "".join(
+            f'[[fish]]\nid = {i}\nconnection = "tcp:127.0.0.1:{i}"\ngoal = [8, {i - 1}]\n' for i in range(1, 10)))
+    comp = Companion(load_fleet(tmp_path / "fleet.toml"), use_bus=False)
+    try:
+        assert [[a.fish.id for a in comp.agents if a.readers is r] for r in comp.readers] == [
+            [1, 2, 3, 4, 5, 6, 7, 8], [9]]
+    finally:
+        comp.close()
+
+
 def test_what_a_fish_publishes_reaches_its_siblings_in_the_process_and_not_itself(tmp_path):
     from companion.agent import events as ev
     from companion.config import load_fleet

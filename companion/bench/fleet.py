@@ -218,10 +218,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base = free_base(max(f.id for f in cfg.fish) + 1)
+    count = max(f.id for f in cfg.fish) + 1
+    base = free_base(count)
     groups = split(sorted(f.id for f in cfg.fish), args.processes)
-    router = f"tcp/127.0.0.1:{free_port()}" if args.router else None
-    endpoints = [router] if router else [f"tcp/127.0.0.1:{free_port()}" for _ in groups]
+    emulator = {base + 10 * i for i in range(count)}
+    router = f"tcp/127.0.0.1:{_free_port_besides(emulator)}" if args.router else None
+    endpoints = [router] if router else [f"tcp/127.0.0.1:{_free_port_besides(emulator)}" for _ in groups]
     companions = []  # (config path, fish ids or None for all, log path)
     for k, group in enumerate(groups):
         path = out / ("fleet.toml" if len(groups) == 1 else f"fleet-{k}.toml")
@@ -246,6 +248,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("bench_fleet: interrupted", file=sys.stderr)
         return 1
+
+
+def _free_port_besides(ports: set[int]) -> int:
+    """A free port that is not one of ``ports``: the emulator's are free until it starts, and a 64-fish
+    run's companion once drew one of them for its Zenoh listener, and could not open it."""
+    return next(p for p in iter(free_port, None) if p not in ports)
 
 
 def _run(cfg, args, out: Path, companions, base: int, endpoints: list[str], procs: Launch) -> int:
