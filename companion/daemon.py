@@ -42,11 +42,12 @@ _RECORDS: queue.SimpleQueue = queue.SimpleQueue()  # log records on their way to
 
 
 GUARD_REPORT_S = 30.0
-# Links read by one thread (`ReaderLoop`). A thread per link was 64 threads each waking 30 to 50 times a
-# second, each wake-up waiting for the interpreter. One thread for all 64 made each link wait for all the
-# others: in the 64-fish ring uploads took 2.6 s in the median (each item's answer waits for the thread),
-# and now and then the first seven or nine links went silent together for 3 s (lost, then back), a turn
-# of the thread held up at a later link. Eight threads of eight links each.
+# Links read by one thread (`ReaderLoop`). A thread per link was 64 threads each woken 30 to 50 times a
+# second, each wake-up waiting for the interpreter. With one thread for all 64 links, each upload item's
+# answer waited for that thread, and twice in one run the first seven or nine links went silent together
+# for 3 s. Eight threads of eight links, measured against one in the 64-fish ring (docs/failures.md):
+# uploads 2.3 s against 2.6 s in the median, silences still seen, the guard and planning slower in the
+# crowded minute; which is better is not settled.
 LINKS_PER_READER = 8
 
 
