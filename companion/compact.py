@@ -455,7 +455,8 @@ def decode_pose(data: bytes, fleet: str, fish: int, spec: GridSpec) -> dict:
     r.end()
     lat0, lon0 = _origin_e7(spec)
     d = {"schema": SCHEMA_POSE, "fleet": fleet, "fish": fish, "stamp": stamp_ms / 1000.0,
-         "lat": (lat + lat0) / 1e7, "lon": (lon + lon0) / 1e7, "depth": depth / 100.0, "heading": None if heading == 0 else (heading - 1) / 10.0,
+         "lat": (lat + lat0) / 1e7, "lon": (lon + lon0) / 1e7, "depth": depth / 100.0,
+         "heading": None if heading == 0 else (heading - 1) / 10.0,
          "row": row, "col": col, "state": POSE_STATES[flags & 7], "link": "lost" if flags & 8 else "ok",
          "armed": bool(flags & 16), "mode": mode}
     if velocity is not None:

@@ -63,8 +63,8 @@ class FishAgent:
         """``heard``: when the fish of other processes were last heard (the daemon's dispatcher notes them);
         ``pacer``: what the bus reader gives way to planning through (`companion.pacing`); ``siblings``:
         hands what this fish publishes (its id, the event kind, the payload) to the other fish of this
-        process, which do not read it back from the bus; ``readers``: the thread that reads the links
-        of the companion's fish (None: a thread of this fish's own)."""
+        process, which do not read it back from the bus; ``readers``: the thread that reads this fish's link
+        with some of the companion's others (None: a thread of this fish's own)."""
         self.cfg, self.fish, self.fleet, self.bus = cfg, fish, fleet, bus
         self.readers = readers
         self.siblings = siblings if siblings is not None else (lambda fish, kind, payload: None)

@@ -210,11 +210,7 @@ class Hazards:
         been heard: what binds a fish changes with the time too (another fish's committed cells move on
         with it, `FleetState.binding`), and a holding fish's way opens as the fish it planned round move
         on. The first plan that calls for a stop ends the round."""
-        for other in self.fleet.latest_plans(exclude=self.mem.fish.id):
-            actions = self.on_plan_heard(ev.PlanHeard(view, other))
-            if actions:
-                return actions
-        return []
+        return self._recheck(view, self.fleet.latest_plans(exclude=self.mem.fish.id))
 
     def recheck_still(self, view: ev.VehicleView) -> list:
         """The plans of the fish that stand still against this fish's, at every tick while its replan is
@@ -223,8 +219,12 @@ class Hazards:
         `FLEET_CHECK_S` then stops it up to that much later than `react_to` would."""
         if self.mem.plan is None or self.mem.state != FishState.RUNNING:
             return []
-        for other in self.fleet.latest_plans(exclude=self.mem.fish.id):
-            actions = [] if other.moving else self.on_plan_heard(ev.PlanHeard(view, other))
+        return self._recheck(view, [p for p in self.fleet.latest_plans(exclude=self.mem.fish.id) if not p.moving])
+
+    def _recheck(self, view: ev.VehicleView, plans) -> list:
+        """Each of ``plans`` as if just heard, until one calls for a stop: its actions."""
+        for other in plans:
+            actions = self.on_plan_heard(ev.PlanHeard(view, other))
             if actions:
                 return actions
         return []

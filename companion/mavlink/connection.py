@@ -81,7 +81,7 @@ class Connection:
     def _open(self, ep: Endpoints, baud: int, retries: int, signing_key: bytes | None):
         try:
             # no autoreconnect: pymavlink would connect again inside a send or a receive, blocking the
-            # thread that happens to be there (the guard's, braking a fish; the one reader of every link);
+            # thread that happens to be there (the guard's, braking a fish; the reader of several links);
             # `reconnect` does, on the reader loop's thread for it
             conn = mavutil.mavlink_connection(
                 self.connection, baud=baud, source_system=ep.own_system, source_component=ep.own_component,
@@ -126,7 +126,7 @@ class Connection:
         A TCP link that the vehicle drops is left disconnected (`reconnect`
         connects it again): pymavlink would connect again inside ``recv``,
         and a connection attempt to a host that does not answer blocks for
-        seconds, which must not hold up the thread that reads every link.
+        seconds, which must not hold up the thread that reads other links too.
         """
         with self._io_lock:
             conn = self._conn

@@ -2,7 +2,7 @@
 
 `VehicleLink` opens any pymavlink connection string (``tcp:``, ``udpin:``,
 ``udpout:``, a serial device), and has a reader (on a thread of its own, or on
-the one thread that reads all the links of a companion: `ReaderLoop`) that
+a thread it shares with other links of the companion: `ReaderLoop`) that
 
 * receives every message, drops and counts garbage and messages from other
   system ids (`companion.mavlink.reader`);
