@@ -62,12 +62,18 @@ def with_fleet_key(run: FleetRun, tmp_path) -> None:
 
 
 def genuine(k: str, d: dict) -> bool:
-    """What the recorder keeps: the fleet's own payloads (a plan with a valid tag, the right schema, a fish
-    of the fleet); the flood's are left out of the verdict's inputs."""
+    """What the recorder keeps: the fleet's own payloads (the right schema, a fish of the fleet, valid
+    fields, a plan with a valid tag); the flood's are left out of the verdict's inputs. The fields are
+    checked before the tag, as the companion does: the flood's 5,000-cell plan is tagged with the fleet
+    key, and would otherwise count as fish 1's latest plan (its seq is above any real one)."""
     parsed = bus.parse_key(k)
     if parsed is None or parsed[2] not in bus.TOPICS or parsed[1] not in IDS or d.get("fish") != parsed[1]:
         return False
     if d.get("schema") != bus.TOPICS[parsed[2]]:
+        return False
+    try:
+        bus.VALIDATORS.get(parsed[2], dict)(d)
+    except bus.PayloadError:
         return False
     return parsed[2] != "plan" or bus.verify(d, KEY)
 
