@@ -192,6 +192,67 @@ def test_links_sharing_a_reader_loop_are_all_read_on_its_one_thread(two_vehicles
         loop.close()
 
 
+def test_a_loop_held_up_by_one_links_handler_calls_no_other_link_silent(two_vehicles):
+    loop = ReaderLoop("shared")
+    hold, held = threading.Event(), []
+
+    def slow(position, fleet_s):  # a handler held up once for longer than a loss takes
+        if hold.is_set() and not held:
+            held.append(time.monotonic())
+            time.sleep(LINK_LOST_S + 1.0)
+
+    try:
+        first = VehicleLink(two_vehicles[0].connection, sysid=1, readers=loop)
+        second = VehicleLink(two_vehicles[1].connection, sysid=2, readers=loop, on_position=slow)
+        first.wait_position(5.0)
+        second.wait_position(5.0)
+        hold.set()
+        until(lambda: held, what="the handler held up")
+        until(lambda: first.state.last_heard > held[0] + LINK_LOST_S + 1.0, timeout_s=LINK_LOST_S + 5.0,
+              what="link 1 read after the hold")
+        # its input waited in the socket meanwhile: not silence
+        assert (first.counters.lost, first.lost) == (0, False)
+        for lk in (first, second):
+            lk.close()
+    finally:
+        loop.close()
+
+
+def test_an_upload_whose_thread_is_held_up_holds_up_no_other_link(two_vehicles, monkeypatch):
+    loop = ReaderLoop("shared")
+    release, uploader = threading.Event(), []
+    send_all = connection.Connection.send_all
+
+    def held_after_start(self, msgs):  # the upload's own thread waits its turn right after MISSION_COUNT
+        send_all(self, msgs)
+        if threading.current_thread() in uploader:
+            release.wait(30.0)
+
+    try:
+        first, second = (VehicleLink(v.connection, sysid=v.sysid, readers=loop) for v in two_vehicles)
+        first.wait_heartbeat(5.0)
+        second.wait_heartbeat(5.0)
+        result = []
+        monkeypatch.setattr(connection.Connection, "send_all", held_after_start)
+        thread = threading.Thread(target=lambda: result.append(first.upload_mission(
+            waypoint_items([(33.81, -118.39)], HOME, 2.0), timeout_s=20.0)))
+        uploader.append(thread)
+        thread.start()
+        until(lambda: two_vehicles[0].received_of("MISSION_COUNT"), what="the upload begun")
+        heard = second.state.last_heard
+        # the vehicle's requests meanwhile reach the reader, which must not wait for the held thread
+        # (it holds the transfer's machine)
+        until(lambda: second.state.last_heard > heard + 1.0, timeout_s=5.0, what="link 2 read for a second")
+        release.set()
+        thread.join(25.0)
+        assert result and result[0].ok, result
+        for lk in (first, second):
+            lk.close()
+    finally:
+        release.set()
+        loop.close()
+
+
 def test_a_reconnection_that_hangs_holds_up_no_other_link(two_vehicles, monkeypatch):
     loop = ReaderLoop("shared")
     try:

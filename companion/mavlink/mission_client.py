@@ -7,10 +7,17 @@ transfer drives the machine's timers and waits for the end. Answering on the
 reader thread saves a hand-over between threads per item: in a companion of 64
 fish, each thread waits its turn for the interpreter, and an upload of 40 items
 took seconds, while the fish swam its old mission.
+
+The reader never waits for the machine, though: one reader thread serves
+several links, and a transfer's own thread that holds the machine (its timers)
+while it waits its turn for the interpreter would hold up every one of them.
+A message that finds the machine taken is left in an inbox, which whoever
+holds the machine empties, in order, before it lets go.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -58,16 +65,28 @@ class MissionClient:
         self._conn = conn
         self._lock = threading.Lock()  # one transfer at a time
         self._step = threading.Lock()  # one thread drives the machine at a time
+        self._inbox: collections.deque = collections.deque()  # (message, time) not yet fed to the machine
         self._machine = None  # the transfer running, if any
         self._ended = threading.Event()
 
     def deliver(self, msg, now: float) -> None:
         """Feed a mission-protocol message (reader thread) to the transfer running, if any, and send
-        its answer."""
-        with self._step:
+        its answer; left for the thread that holds the machine if it is taken (`_feed`)."""
+        self._inbox.append((msg, now))
+        while self._inbox and self._step.acquire(blocking=False):
+            try:
+                self._feed()
+            finally:
+                self._step.release()
+            # a message put in after the inbox was found empty and before the release is seen here
+
+    def _feed(self) -> None:
+        """The inbox into the machine, in order (with ``_step`` held)."""
+        while self._inbox:
+            msg, now = self._inbox.popleft()
             machine = self._machine
             if machine is None or machine.done:
-                return
+                continue
             self._send(machine.on_message(msg, now))
             if machine.done:
                 self._ended.set()
@@ -131,6 +150,7 @@ class MissionClient:
             start = time.monotonic()
             self._ended.clear()
             with self._step:
+                self._inbox.clear()  # answers to an earlier transfer
                 self._conn.send_all(machine.start(start))
                 self._machine = machine
             try:
@@ -143,8 +163,10 @@ class MissionClient:
                     if self._ended.wait(min(TRANSFER_POLL_S, start + timeout_s - now)):
                         continue
                     with self._step:
+                        self._feed()
                         if not machine.done:
                             self._send(machine.poll(time.monotonic()))
+                        self._feed()
             finally:
                 with self._step:
                     self._machine = None

@@ -155,7 +155,7 @@ class Reader:
         """The file descriptor to wait on, `UNSELECTABLE` for a connection without one, None while there
         is nothing to read (disconnected, closing, pausing after an error); notices a new TCP
         connection (`_on_reconnect`)."""
-        if now < self._quiet_until_s or self.conn.closing.is_set() or self.conn.disconnected:
+        if not self._readable(now):
             return None
         fd, reconnected = self.conn.readable_fd()
         if reconnected:
@@ -174,6 +174,10 @@ class Reader:
         except Exception:  # noqa: BLE001 - a bug in one message must not end the link; it is logged
             self.counters.handler_errors += 1
             log.exception("%s: error handling input", self.name)
+
+    def _readable(self, now: float) -> bool:
+        """Whether the link may be read now (connected, not pausing after an error)."""
+        return now >= self._quiet_until_s and not self.conn.closing.is_set() and not self.conn.disconnected
 
     def reconnect(self) -> None:
         """One attempt to connect a TCP link the vehicle dropped (on the loop's reconnecting thread)."""
@@ -232,6 +236,11 @@ class Reader:
         if self.conn.closing.is_set():
             return
         last = self._telemetry.state.last_heard
+        if last is not None and not self.lost and now - last > LINK_LOST_S and self._readable(now):
+            # silence is judged from the socket: the loop may have been held up elsewhere meanwhile (other
+            # links' handlers, a thread starved of the interpreter) while this link's input waited
+            self.turn()
+            last = self._telemetry.state.last_heard
         if last is not None and not self.lost and now - last > LINK_LOST_S:
             self.lost = True
             self.counters.lost += 1
