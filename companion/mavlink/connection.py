@@ -1,7 +1,12 @@
 """The pymavlink connection of one link: opening (with MAVLink 2 signing), receiving, sending, closing.
 
-All access to the pymavlink connection (receive and send) is serialised by one
-lock, because pymavlink's encoder and sockets are not thread-safe.
+Receiving and sending each take a lock of their own: pymavlink's encoder and
+parser are not thread-safe, but they share no state, and a socket may be read
+and written at once. A sender that waits its turn for the interpreter in the
+middle of a send (the socket call lets go of it) then holds up no reader, and
+so no other link of the reader's thread. With MAVLink 2 signing they do share
+the signing timestamp (each received message can raise the one sent next), so
+a signed link has one lock for both.
 """
 
 from __future__ import annotations
@@ -9,6 +14,7 @@ from __future__ import annotations
 import logging
 import socket
 import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from companion.mavlink import mavutil
@@ -19,7 +25,7 @@ log = logging.getLogger(__name__)
 RECV_POLL_S = 0.05
 """Longest the reader waits for input before it runs its periodic tasks."""
 RECV_CHUNK = 4096
-"""Bytes read at a time: about 100 messages, so that senders never wait long for the link's lock."""
+"""Bytes read at a time: about 100 messages, so that senders on a signed link never wait long for its lock."""
 RECONNECT_BACKOFF_S = 0.5
 """Pause between reconnection attempts after a connection error."""
 CONNECT_TIMEOUT_S = 5.0
@@ -32,7 +38,7 @@ class LinkError(Exception):
 
 @dataclass
 class LinkCounters:
-    """Counts for the monitor; written by the reader thread, and by senders under the connection's lock."""
+    """Counts for the monitor; written by the reader thread, and by senders under the connection's send lock."""
 
     received: int = 0
     bad_data: int = 0
@@ -74,9 +80,20 @@ class Connection:
         self.name = name
         self.counters = counters
         self.closing = threading.Event()
-        self._io_lock = threading.Lock()
+        self._send_lock = threading.Lock()  # also keeps the counters exact: several threads send
+        self._recv_lock = self._send_lock if signing_key is not None else threading.Lock()
         self._socket = None  # the TCP socket last seen, to notice pymavlink's reconnections
         self._conn = self._open(endpoints, baud, retries, signing_key)
+
+    @contextmanager
+    def _exclusive(self):
+        """Both locks (one, on a signed link): for replacing or closing the socket."""
+        with self._send_lock:
+            if self._recv_lock is self._send_lock:
+                yield
+            else:
+                with self._recv_lock:
+                    yield
 
     def _open(self, ep: Endpoints, baud: int, retries: int, signing_key: bytes | None):
         try:
@@ -128,34 +145,42 @@ class Connection:
         and a connection attempt to a host that does not answer blocks for
         seconds, which must not hold up the thread that reads other links too.
         """
-        with self._io_lock:
+        with self._recv_lock:
             conn = self._conn
             conn.pre_message()
-            data = self._recv_tcp(conn) if isinstance(conn, mavutil.mavtcp) else conn.recv(RECV_CHUNK)
-            if data and conn.first_byte:
-                conn.auto_mavlink_version(data)
-            msgs = conn.mav.parse_buffer(data) or []
-            for msg in msgs:
-                conn.post_message(msg)
-            return msgs
+            if isinstance(conn, mavutil.mavtcp):
+                port, data, error = self._recv_tcp(conn)
+            else:
+                port, data, error = None, conn.recv(RECV_CHUNK), None
+            if error is None:
+                if data and conn.first_byte:
+                    conn.auto_mavlink_version(data)
+                msgs = conn.mav.parse_buffer(data) or []
+                for msg in msgs:
+                    conn.post_message(msg)
+                return msgs
+        # the socket is closed with both locks, after this one is let go: senders take them in that order
+        with self._exclusive():
+            if conn.port is port:
+                port.close()
+                conn.port = None
+        raise error
 
     @staticmethod
-    def _recv_tcp(conn) -> bytes:
-        if conn.port is None:
-            return b""
+    def _recv_tcp(conn) -> tuple:
+        """(the socket read, the bytes read, the error that ends the connection or None)."""
+        port = conn.port
+        if port is None:
+            return None, b"", None
         try:
-            data = conn.port.recv(RECV_CHUNK)
+            data = port.recv(RECV_CHUNK)
         except (BlockingIOError, InterruptedError):
-            return b""
-        except OSError:
-            conn.port.close()
-            conn.port = None
-            raise
-        if not data:  # the vehicle closed the connection
-            conn.port.close()
-            conn.port = None
-            raise ConnectionResetError(f"{conn.address}: connection closed by the vehicle")
-        return data
+            return port, b"", None
+        except OSError as exc:
+            return port, b"", exc
+        if not data:
+            return port, b"", ConnectionResetError(f"{conn.address}: connection closed by the vehicle")
+        return port, data, None
 
     @property
     def disconnected(self) -> bool:
@@ -175,7 +200,7 @@ class Connection:
         sock = socket.create_connection(self._conn.destination_addr, timeout=CONNECT_TIMEOUT_S)
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        with self._io_lock:
+        with self._exclusive():
             if self.closing.is_set() or not self.disconnected:
                 sock.close()
             else:
@@ -191,7 +216,7 @@ class Connection:
         """
         if self.closing.is_set():
             raise LinkError(f"{self.name}: link is closed")
-        with self._io_lock:  # also keeps the counters exact: two threads send
+        with self._send_lock:
             try:
                 self._conn.mav.send(msg)
                 self.counters.sent += 1
@@ -218,7 +243,7 @@ class Connection:
         Also safe when the vehicle went away first: pymavlink's TCP connection
         then holds no socket (``port`` None) and its own ``close`` would raise.
         """
-        with self._io_lock:
+        with self._exclusive():
             if isinstance(self._conn, mavutil.mavtcp) and self._conn.port is None:
                 log.debug("%s: closed (the vehicle had already dropped the connection)", self.name)
             else:
