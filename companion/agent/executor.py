@@ -52,6 +52,7 @@ SONAR_BATCH = 500  # readings taken into one tick at most
 GUARD_PERIOD_S = 0.1  # the guard thread checks every fish this often (`guard_round`)
 BRAKE_AGAIN_S = 0.5
 GUARD_LATE_MAX_S = 2.0
+SLOW_ACTION_S = 0.5  # an action carried out on the fish's thread that takes longer is logged
 
 
 class FishAgent:
@@ -209,7 +210,12 @@ class FishAgent:
             if start is not None:
                 self._job = Job(*start(action), name=f"fish-{self.fish.id}-{type(action).__name__}")
                 continue
+            began = time.monotonic()
             outcome = self._do[type(action)](action)
+            took = time.monotonic() - began
+            if took > SLOW_ACTION_S:
+                # the fish's ticks wait meanwhile: the guard's brake does not, the rest of this fish does
+                self.log.warning("%s took %.1f s", type(action).__name__, took)
             if outcome is not None:
                 self.carry_out(self.core.handle(outcome))
 
