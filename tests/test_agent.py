@@ -991,7 +991,11 @@ def test_the_fence_is_read_again_when_the_vehicle_reports_another_mission(tmp_pa
     f.mission_total = 3
     f.set_off()
     assert "DownloadFence" not in kinds(f.run(f.handle(ev.ClockTick)))  # no poll period here (fence_poll_s 0)
-    f.mission_total = 5  # another mission: ground stations upload mission and fence together
+    uploaded = len(f.core.voyage.pending.items)
+    for own in (uploaded, uploaded - 1):  # the mission the companion uploaded, counted with home or without
+        f.mission_total = own
+        assert "DownloadFence" not in kinds(f.run(f.handle(ev.ClockTick)))
+    f.mission_total = uploaded + 7  # another mission: ground stations upload mission and fence together
     assert "DownloadFence" in kinds(f.run(f.handle(ev.ClockTick)))
     with caplog.at_level("WARNING", logger="shoal.companion"):
         assert f.run(f.handle(ev.FenceDownloaded, (), "fish 1: fence download failed: timeout")) == []

@@ -246,7 +246,8 @@ class FishCore:
         view = e.view
         if self.start_by is not None:
             self._check_start(view)
-        actions = self.geofence.due(view)
+        pending = self.voyage.pending
+        actions = self.geofence.due(view, None if pending is None else len(pending.items))
         if self.mem.position_check.suspect:
             return actions  # nothing is decided on a position that jumped (`companion.agent.glitch`)
         if self.mem.state == FishState.RUNNING:

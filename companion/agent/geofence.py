@@ -5,9 +5,11 @@ module) is read with the mission protocol (`DownloadFence`):
 
 * once the position is valid, before the first plan;
 * again every ``[companion] fence_poll_s`` (monotonic) and whenever
-  MISSION_CURRENT reports another mission size: ground stations upload
-  mission and fence together, and the MAVLink in use has no fence-changed
-  signal;
+  MISSION_CURRENT reports another mission size than that of the mission the
+  companion uploaded last: ground stations upload mission and fence
+  together, and the MAVLink in use has no fence-changed signal (the
+  companion's own uploads change the size at most replans: a download after
+  each, on a crowded link, held the fish's thread for seconds);
 * a download that fails is logged and tried again at the next poll.
 
 A fence whose items differ from those charted is checked
@@ -52,10 +54,13 @@ class Geofence:
         self._mission_total = view.state.mission_total
         return self._read(view)
 
-    def due(self, view: ev.VehicleView) -> list:
-        """A download when the poll period has passed or the vehicle's mission changed size."""
+    def due(self, view: ev.VehicleView, own_items: int | None = None) -> list:
+        """A download when the poll period has passed or the vehicle's mission changed size to another
+        than ``own_items``, the items of the mission this companion uploaded last (MISSION_CURRENT
+        counts them with home or without it, as autopilots differ)."""
         total = view.state.mission_total
-        changed = total != self._mission_total and self._mission_total is not None
+        ours = own_items is not None and total in (own_items, own_items - 1)
+        changed = total != self._mission_total and self._mission_total is not None and not ours
         self._mission_total = total if total is not None else self._mission_total
         if changed or view.mono_s >= self._next_read_s:
             return self._read(view)

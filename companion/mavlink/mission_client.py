@@ -38,8 +38,12 @@ from companion.mavlink.mission import (
 
 log = logging.getLogger(__name__)
 
-TRANSFER_POLL_S = 0.02
-"""Tick of a mission transfer's timers while no message arrives."""
+TRANSFER_POLL_S = 0.25
+"""Longest a transfer's thread sleeps between its machine's timers (it notices a closed link then): it
+wakes for a timer due, for a message left for it and for the transfer's end. A tick of 20 ms was
+fifty wake-ups a second per transfer, each a wait for the interpreter, with a score of uploads at a
+time in a 64-fish companion."""
+TRANSFER_MIN_WAIT_S = 0.005
 MISSION_MESSAGES = frozenset(
     {"MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT"}
 )
@@ -67,13 +71,16 @@ class MissionClient:
         self._step = threading.Lock()  # one thread drives the machine at a time
         self._inbox: collections.deque = collections.deque()  # (message, time) not yet fed to the machine
         self._machine = None  # the transfer running, if any
-        self._ended = threading.Event()
+        self._wake = threading.Event()  # the transfer's thread has something to do (`_run`)
 
     def deliver(self, msg, now: float) -> None:
         """Feed a mission-protocol message (reader thread) to the transfer running, if any, and send
         its answer; left for the thread that holds the machine if it is taken (`_feed`)."""
         self._inbox.append((msg, now))
-        while self._inbox and self._step.acquire(blocking=False):
+        while self._inbox:
+            if not self._step.acquire(blocking=False):
+                self._wake.set()  # the holder may have emptied the inbox already
+                return
             try:
                 self._feed()
             finally:
@@ -89,14 +96,14 @@ class MissionClient:
                 continue
             self._send(machine.on_message(msg, now))
             if machine.done:
-                self._ended.set()
+                self._wake.set()
 
     def _send(self, msgs) -> None:
         """Send a machine's answer; a closed link ends the transfer (the waiting thread raises)."""
         try:
             self._conn.send_all(msgs)
         except LinkError:
-            self._ended.set()
+            self._wake.set()
 
     def upload(self, items: Sequence[MissionItem], timeout_s: float, mission_type: int = MISSION_TYPE) -> UploadResult:
         """Upload a whole mission (seq 0 first), or the items of ``mission_type``, with `MissionUpload`; block
@@ -148,7 +155,7 @@ class MissionClient:
         routes here on the reader's thread (`deliver`)."""
         with self._lock:
             start = time.monotonic()
-            self._ended.clear()
+            self._wake.clear()
             with self._step:
                 self._inbox.clear()  # answers to an earlier transfer
                 self._conn.send_all(machine.start(start))
@@ -160,8 +167,10 @@ class MissionClient:
                         raise LinkError(f"{self.name}: link closed during a mission transfer")
                     if now - start >= timeout_s:
                         return
-                    if self._ended.wait(min(TRANSFER_POLL_S, start + timeout_s - now)):
-                        continue
+                    # at least a few ms: a timer the machine left in the past does not spin the thread
+                    due = min(machine.next_due(), start + timeout_s, now + TRANSFER_POLL_S)
+                    self._wake.wait(max(TRANSFER_MIN_WAIT_S, due - now))
+                    self._wake.clear()  # what woke it is taken in below, with the machine held
                     with self._step:
                         self._feed()
                         if not machine.done:

@@ -122,6 +122,10 @@ class Transfer:
     def ok(self) -> bool:
         return self.state is self.DONE
 
+    def next_due(self) -> float:
+        """When `poll` next has something to do (a resend, a retry period's end), monotonic s."""
+        return min(self._resend_at, self._stall_at)
+
     def _begin(self, state: enum.Enum, now: float, resend_s: float) -> None:
         """Leave IDLE for ``state``: the first message goes out at ``now``, again after ``resend_s``."""
         if self.state is not self.IDLE:

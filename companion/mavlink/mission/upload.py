@@ -124,6 +124,11 @@ class MissionUpload(Transfer):
             return self._on_ack(msg.type, now)
         return []
 
+    def next_due(self) -> float:
+        if self.state is UploadState.VERIFYING:
+            return self._verify.next_due()
+        return super().next_due()
+
     def poll(self, now: float) -> list:
         """Resend what is outstanding when its timeout has passed; give up after the retries."""
         if self.done or self.state is UploadState.IDLE:
