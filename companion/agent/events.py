@@ -276,9 +276,12 @@ class DownloadMission:
 
 @dataclass(frozen=True)
 class DownloadFence:
-    """Download the vehicle's geofence (``MAV_MISSION_TYPE_FENCE``; -> `FenceDownloaded`)."""
+    """Download the vehicle's geofence (``MAV_MISSION_TYPE_FENCE``; -> `FenceDownloaded`). ``meanwhile``:
+    on a thread of its own while the fish goes on (its outcome comes at a later tick; none is started
+    while one is under way), not on the fish's thread (the read before the first plan)."""
 
     timeout_s: float
+    meanwhile: bool = False
 
 
 @dataclass(frozen=True)

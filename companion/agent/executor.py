@@ -79,6 +79,7 @@ class FishAgent:
         # new pose twice a second, and a queue's lock at every put kept dozens of threads waiting
         self.events: collections.deque = collections.deque()
         self._job: Job | None = None  # the planning or upload under way
+        self._fence_job: Job | None = None  # a fence download under way (`ev.DownloadFence.meanwhile`)
         self._tripped: tuple[str, float] | None = None  # (why, monotonic s) from the guard thread, for `step`
         self._do = {
             ev.Stop: self._stop, ev.PrepareStart: self._prepare_start, ev.StartMission: self._start_mission,
@@ -101,7 +102,8 @@ class FishAgent:
                 self.log.exception("agent failed; restarting it in %.0f s", AGENT_RESTART_S)
                 stop.wait(AGENT_RESTART_S)
             finally:
-                self._job = None  # its outcome, on the link closed here, is of no use to the next one
+                # their outcomes, on the link closed here, are of no use to the next one
+                self._job = self._fence_job = None
                 if self.link is not None:
                     self.link.close()
                     self.link = None
@@ -170,6 +172,10 @@ class FishAgent:
         job = self._job
         if job is not None and job.done():
             self._job = None
+            self.carry_out(core.handle(job.outcome()))
+        job = self._fence_job
+        if job is not None and job.done():
+            self._fence_job = None
             self.carry_out(core.handle(job.outcome()))
         readings = _drain(self.link.obstacles, SONAR_BATCH)
         self.carry_out(core.handle(ev.SonarReadings(self.view(), tuple(readings))))
@@ -272,18 +278,16 @@ class FishAgent:
         return ev.MissionStarted(self.view(), None, auto_set, "", time.monotonic() - began)
 
     def _download(self, a: ev.DownloadMission) -> ev.MissionDownloaded:
-        return self._downloaded(ev.MissionDownloaded, self.link.download_mission, a.timeout_s)
+        return ev.MissionDownloaded(self.view(), *_read_items(self.link.download_mission, a.timeout_s))
 
-    def _download_fence(self, a: ev.DownloadFence) -> ev.FenceDownloaded:
-        return self._downloaded(ev.FenceDownloaded, self.link.download_fence, a.timeout_s)
-
-    def _downloaded(self, outcome, download, timeout_s: float):
-        """``outcome`` (an event with items and an error) of one download from the vehicle."""
-        try:
-            items = download(timeout_s=timeout_s)
-        except (LinkError, MissionDownloadError) as exc:
-            return outcome(self.view(), (), str(exc))
-        return outcome(self.view(), tuple(items), None)
+    def _download_fence(self, a: ev.DownloadFence) -> ev.FenceDownloaded | None:
+        if not a.meanwhile:
+            return ev.FenceDownloaded(self.view(), *_read_items(self.link.download_fence, a.timeout_s))
+        if self._fence_job is None:  # else the one under way reads the fence as it is
+            download = self.link.download_fence
+            self._fence_job = Job(lambda: _read_items(download, a.timeout_s),
+                                  lambda read: ev.FenceDownloaded(self.view(), *read), name=f"fish-{self.fish.id}-fence")
+        return None
 
     # ---- the fleet ---------------------------------------------------------
 
@@ -318,6 +322,14 @@ class FishAgent:
             self.cfg.fleet, self.fish.id, t if t is not None else time.time(), a.state, a.detail, a.replans,
             a.sonar_rejected, a.sonar_skipped, self.link.stats() if self.link is not None else {}, a.clock,
             dict(self.bus.rejected)))
+
+
+def _read_items(download, timeout_s: float) -> tuple[tuple, str | None]:
+    """(the items, None) of one download from the vehicle, or ((), why it failed)."""
+    try:
+        return tuple(download(timeout_s=timeout_s)), None
+    except (LinkError, MissionDownloadError) as exc:
+        return (), str(exc)
 
 
 class Job:

@@ -12,6 +12,11 @@ module) is read with the mission protocol (`DownloadFence`):
   each, on a crowded link, held the fish's thread for seconds);
 * a download that fails is logged and tried again at the next poll.
 
+The first read is made on the fish's thread, the plan waits for it; the
+others on a thread of their own while the fish goes on: a download on a
+crowded link took seconds, and the fish heard nothing meanwhile (64 fish
+polling every 10 s made six downloads a second).
+
 A fence whose items differ from those charted is checked
 (`companion.fence.fence_areas`); one that does not describe areas is refused
 with one log line, and the map keeps the fence it had. A good one is
@@ -52,7 +57,7 @@ class Geofence:
     def first_read(self, view: ev.VehicleView) -> list:
         """The fence download before the first plan."""
         self._mission_total = view.state.mission_total
-        return self._read(view)
+        return self._read(view, meanwhile=False)
 
     def due(self, view: ev.VehicleView, own_items: int | None = None) -> list:
         """A download when the poll period has passed or the vehicle's mission changed size to another
@@ -63,13 +68,13 @@ class Geofence:
         changed = total != self._mission_total and self._mission_total is not None and not ours
         self._mission_total = total if total is not None else self._mission_total
         if changed or view.mono_s >= self._next_read_s:
-            return self._read(view)
+            return self._read(view, meanwhile=True)
         return []
 
-    def _read(self, view: ev.VehicleView) -> list:
+    def _read(self, view: ev.VehicleView, meanwhile: bool) -> list:
         poll = self.cfg.companion.fence_poll_s
         self._next_read_s = view.mono_s + poll if poll > 0 else math.inf
-        return [ev.DownloadFence(FENCE_TIMEOUT_S)]
+        return [ev.DownloadFence(FENCE_TIMEOUT_S, meanwhile)]
 
     def on_downloaded(self, e: ev.FenceDownloaded) -> list:
         if e.error is not None:
