@@ -49,11 +49,6 @@ GUARD_REPORT_S = 30.0
 # uploads 2.3 s against 2.6 s in the median, silences still seen, the guard and planning slower in the
 # crowded minute; which is better is not settled.
 LINKS_PER_READER = 8
-# How long a thread holds the interpreter while others wait for it (CPython's default: 5 ms). A 64-fish
-# companion runs a hundred threads, most of them waking several times a second for a few ms of work;
-# each wait for the interpreter was a wait behind several holders' 5 ms, and the guard's rounds, due ten
-# times a second, came a second apart in the crowded minute of the 64-fish ring.
-SWITCH_INTERVAL_S = 0.001
 
 
 def warm_kernels() -> None:
@@ -266,7 +261,6 @@ def _serve(args) -> int:
     # a full collection does not scan it. In a 64-fish companion full collections scanned 100,000 such
     # objects of 160,000 and took 120 to 300 ms, every fish's thread waiting meanwhile.
     gc.freeze()
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
     comp.run()
     return 0
 
