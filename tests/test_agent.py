@@ -1002,6 +1002,17 @@ def test_the_fence_is_read_again_when_the_vehicle_reports_another_mission(tmp_pa
     assert "cannot download the vehicle's fence (fish 1: fence download failed: timeout)" in caplog.text
 
 
+def test_no_fence_download_starts_while_a_replan_is_under_way(tmp_path):
+    f = Fish(tmp_path)
+    f.mission_total = 3
+    f.set_off()
+    f.core.voyage.working = "uploading"  # the link takes one transfer at a time: the upload goes first
+    f.mission_total = len(f.core.voyage.pending.items) + 7
+    assert "DownloadFence" not in kinds(f.run(f.handle(ev.ClockTick)))
+    f.core.voyage.working = None
+    assert "DownloadFence" in kinds(f.run(f.handle(ev.ClockTick)))
+
+
 def test_a_holding_fish_whose_goal_was_another_fishs_echo_replans_when_that_fish_is_seen_there(tmp_path):
     # this fish's goal was reported blocked: another fish sat there before its pose was heard, and
     # its echo was taken for a rock; the pose of a fish in that cell proves it is water

@@ -246,8 +246,10 @@ class FishCore:
         view = e.view
         if self.start_by is not None:
             self._check_start(view)
+        # no fence download while a replan is under way: the link takes one transfer at a time, and the
+        # upload would wait for it
         pending = self.voyage.pending
-        actions = self.geofence.due(view, None if pending is None else len(pending.items))
+        actions = [] if self.voyage.working else self.geofence.due(view, None if pending is None else len(pending.items))
         if self.mem.position_check.suspect:
             return actions  # nothing is decided on a position that jumped (`companion.agent.glitch`)
         if self.mem.state == FishState.RUNNING:
