@@ -130,8 +130,10 @@ class Connection:
             conn.fd = fd
         return conn.fd, reconnected
 
-    def recv_msgs(self) -> list:
-        """The messages that have arrived (none when nothing has), read in one chunk.
+    def recv_msgs(self) -> tuple[list, bool]:
+        """The messages that have arrived (none when nothing has), read in one chunk, and whether the
+        link has nothing more to read now: a TCP read of less than a chunk emptied the socket (reading
+        it again only to be refused was an exception per link and turn on the reader's thread).
 
         pymavlink's ``recv_msg`` reads a message at a time, the bytes its parser
         needs next: two reads per message and a refused one (an exception)
@@ -150,15 +152,17 @@ class Connection:
             conn.pre_message()
             if isinstance(conn, mavutil.mavtcp):
                 port, data, error = self._recv_tcp(conn)
+                drained = len(data) < RECV_CHUNK
             else:
                 port, data, error = None, conn.recv(RECV_CHUNK), None
+                drained = not data
             if error is None:
                 if data and conn.first_byte:
                     conn.auto_mavlink_version(data)
                 msgs = conn.mav.parse_buffer(data) or []
                 for msg in msgs:
                     conn.post_message(msg)
-                return msgs
+                return msgs, drained
         # the socket is closed with both locks, after this one is let go: senders take them in that order
         with self._exclusive():
             if conn.port is port:

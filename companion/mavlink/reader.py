@@ -190,12 +190,12 @@ class Reader:
     def _pump(self) -> None:
         handled = 0
         while handled < MAX_DRAIN:
-            msgs = self.conn.recv_msgs()
-            if not msgs:
-                return
+            msgs, drained = self.conn.recv_msgs()
             for msg in msgs:
                 self._dispatch(msg, time.monotonic())
             handled += len(msgs)
+            if drained or not msgs:
+                return
 
     def _on_reconnect(self) -> None:
         """A new TCP connection: the server may treat it as a new client, so ask for rates and home again."""
