@@ -20,6 +20,7 @@ from companion.mavlink.link import (
     STREAM_RATES_HZ,
     CommandLinkLost,
     CommandRejected,
+    CommandSuperseded,
     CommandTimeout,
     LinkError,
     VehicleLink,
@@ -354,6 +355,46 @@ def test_brake_asks_for_poshold_once_and_does_not_wait(vehicle, link):
     until(lambda: link.state.heartbeat.custom_mode == MODE_POSHOLD, what="POSHOLD")
     link.set_mode(MODE_AUTO)  # the ack of the brake, read and unclaimed, does not answer a later command
     assert vehicle.custom_mode == MODE_AUTO
+
+
+def test_a_brake_ends_a_setting_off_so_that_auto_is_not_sent_again(monkeypatch):
+    vehicle = FakeVehicle(drop_commands={mavlink.MAV_CMD_DO_SET_MODE: 1})  # the first AUTO is lost
+    answer = vehicle._command
+
+    def poshold_unanswered(msg):  # the brake is applied, its COMMAND_ACK lost on the way
+        if msg.command == mavlink.MAV_CMD_DO_SET_MODE and int(msg.param2) == MODE_POSHOLD:
+            vehicle.custom_mode = MODE_POSHOLD
+        else:
+            answer(msg)
+
+    monkeypatch.setattr(vehicle, "_command", poshold_unanswered)
+    modes = lambda: [int(m.param2) for m in vehicle.received_of("COMMAND_LONG")  # noqa: E731
+                     if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    try:
+        with VehicleLink(vehicle.connection, sysid=vehicle.sysid) as link:
+            link.wait_heartbeat(5.0)
+            raised = []
+
+            def set_off():
+                try:
+                    with link.setting_off():
+                        link.set_mode(MODE_AUTO)
+                except LinkError as exc:
+                    raised.append(exc)
+
+            thread = threading.Thread(target=set_off)
+            thread.start()
+            until(lambda: modes() == [MODE_AUTO], what="AUTO sent")
+            link.brake()  # the guard, while the AUTO waits for its answer
+            thread.join(10.0)
+            assert [type(e) for e in raised] == [CommandSuperseded], raised
+            assert "fish 1: braked while setting off: MAV_CMD_DO_SET_MODE not sent" in str(raised[0])
+            # its resend, a second after the first, would have set the vehicle off again
+            assert (modes(), vehicle.custom_mode) == ([MODE_AUTO, MODE_POSHOLD], MODE_POSHOLD)
+            link.set_mode(MODE_AUTO)  # outside a setting off, a command goes as before
+            assert vehicle.custom_mode == MODE_AUTO
+    finally:
+        vehicle.close()
 
 
 def test_command_rejected_names_fish_and_result(vehicle, link):

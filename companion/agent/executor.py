@@ -268,12 +268,13 @@ class FishAgent:
         auto_set = False
         step = "AUTO"
         try:
-            if a.set_auto:
-                self.link.set_mode_until_accepted(MODE_AUTO, a.auto_by - time.monotonic())
-                auto_set = True
-            step = "mission start"
-            self.link.start_mission()
-        except LinkError as exc:  # CommandRejected and CommandTimeout too
+            with self.link.setting_off():  # a brake of the guard's meanwhile ends it (`CommandSuperseded`)
+                if a.set_auto:
+                    self.link.set_mode_until_accepted(MODE_AUTO, a.auto_by - time.monotonic())
+                    auto_set = True
+                step = "mission start"
+                self.link.start_mission()
+        except LinkError as exc:  # CommandRejected, CommandTimeout and CommandSuperseded too
             return ev.MissionStarted(self.view(), str(exc), auto_set, step, time.monotonic() - began)
         return ev.MissionStarted(self.view(), None, auto_set, "", time.monotonic() - began)
 

@@ -11,8 +11,9 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 
-from companion.mavlink import AUTOPILOT_COMPONENT, mavlink
+from companion.mavlink import AUTOPILOT_COMPONENT, MODE_POSHOLD, mavlink
 from companion.mavlink.connection import Connection, LinkError
 from companion.mavlink.mission import Endpoints
 from companion.mavlink.telemetry import Telemetry
@@ -36,6 +37,11 @@ class CommandTimeout(LinkError):
 
 class CommandLinkLost(LinkError):
     """The link went silent (`LINK_LOST_S`) while a command waited for its COMMAND_ACK: no answer can come."""
+
+
+class CommandSuperseded(LinkError):
+    """A command that sets the vehicle off, not sent (again) because the vehicle was braked meanwhile
+    (`CommandClient.setting_off`)."""
 
 
 class CommandRejected(LinkError):
@@ -102,6 +108,8 @@ class CommandClient:
         self._lost = lost
         self._lock = threading.Lock()
         self._ack_inbox: tuple[int, queue.Queue] | None = None
+        self.brakes = 0  # POSHOLDs asked for by `brake`, in all
+        self._setting_off: int | None = None  # `brakes` when the setting off began, while it goes on
 
     def command_long(
         self, command: int, params: Sequence[float] = (), *, retries: int = COMMAND_RETRIES,
@@ -127,6 +135,7 @@ class CommandClient:
             self._ack_inbox = (command, inbox)
             try:
                 for confirmation in range(retries + 1):
+                    self._check_not_braked(command)
                     self._conn.send(command_long_msg(self.endpoints.target_system, command, confirmation, p))
                     result = self._await_ack(inbox, timeout_s)
                     if result is not None:
@@ -139,6 +148,28 @@ class CommandClient:
         raise CommandTimeout(
             f"{self.name}: no COMMAND_ACK for {command_name(command)} after {retries + 1} attempts of {timeout_s} s"
         )
+
+    @contextmanager
+    def setting_off(self):
+        """Around the commands that set the vehicle off (AUTO, the mission start): once `brake` has asked
+        for POSHOLD, none of them is sent, nor sent again, until the block ends (`CommandSuperseded`).
+        A resend of AUTO for want of an answer, a second after the guard braked the fish, set it off
+        again into the fish it had braked for."""
+        self._setting_off = self.brakes
+        try:
+            yield
+        finally:
+            self._setting_off = None
+
+    def brake(self) -> None:
+        """Ask for POSHOLD once, at once (`send_once`), and end a setting off under way."""
+        self.brakes += 1
+        self.send_once(mavlink.MAV_CMD_DO_SET_MODE, [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_POSHOLD])
+
+    def _check_not_braked(self, command: int) -> None:
+        since = self._setting_off
+        if since is not None and self.brakes != since:
+            raise CommandSuperseded(f"{self.name}: braked while setting off: {command_name(command)} not sent")
 
     def send_once(self, command: int, params: Sequence[float] = ()) -> None:
         """Send COMMAND_LONG once and wait for nothing (its COMMAND_ACK goes unread, or to a caller waiting

@@ -30,7 +30,7 @@ import queue
 import time
 from collections.abc import Callable, Sequence
 
-from companion.mavlink import AUTOPILOT_COMPONENT, COMPANION_COMPONENT, MODE_POSHOLD, mavlink
+from companion.mavlink import AUTOPILOT_COMPONENT, COMPANION_COMPONENT, mavlink
 from companion.mavlink.commands import (  # noqa: F401 - COMMAND_*, MODE_RETRY_S and the names are re-exported
     COMMAND_RETRIES,
     COMMAND_TIMEOUT_S,
@@ -38,6 +38,7 @@ from companion.mavlink.commands import (  # noqa: F401 - COMMAND_*, MODE_RETRY_S
     CommandClient,
     CommandLinkLost,
     CommandRejected,
+    CommandSuperseded,
     CommandTimeout,
     command_name,
     mav_result_name,
@@ -86,7 +87,7 @@ from companion.mavlink.vehicle_state import (  # noqa: F401 - POSITION_STALE_S i
 __all__ = [
     "VehicleLink", "VehicleState", "Heartbeat", "GlobalPosition", "LocalPosition", "Home",
     "ObstacleReading", "LinkEvent", "FleetClock", "LinkError", "CommandRejected",
-    "CommandTimeout", "CommandLinkLost", "MissionUploadError", "MissionDownloadError", "UploadResult",
+    "CommandTimeout", "CommandLinkLost", "CommandSuperseded", "MissionUploadError", "MissionDownloadError", "UploadResult",
 ]  # fmt: skip
 
 
@@ -263,8 +264,13 @@ class VehicleLink:
 
     def brake(self) -> None:
         """Ask for POSHOLD once (MAV_CMD_DO_SET_MODE) and return at once: for a caller that must not wait
-        for the answer, nor for a command another thread is waiting on (its `set_mode` confirms)."""
-        self._commands.send_once(mavlink.MAV_CMD_DO_SET_MODE, [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_POSHOLD])
+        for the answer, nor for a command another thread is waiting on (its `set_mode` confirms). A
+        setting off under way sends nothing more (`setting_off`)."""
+        self._commands.brake()
+
+    def setting_off(self):
+        """A block of commands that set the vehicle off, ended by a brake (`CommandClient.setting_off`)."""
+        return self._commands.setting_off()
 
     def set_mode_until_accepted(self, custom_mode: int, timeout_s: float) -> int:
         """Ask for a mode until accepted; the attempts made (`CommandClient.set_mode_until_accepted`)."""
