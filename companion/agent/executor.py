@@ -423,8 +423,9 @@ def guard_round(agents: list[FishAgent], between_s: float = GUARD_PERIOD_S) -> N
     wait seconds for a mission start, or for its turn on a loaded interpreter (in 64-fish runs fish swam
     meanwhile into a fish that had stopped ahead), so this thread does not wait for it; and it checks
     every fish in one go of array arithmetic: checked one by one, each waited for the interpreter again,
-    and a round took up to a second. Asked again after `BRAKE_AGAIN_S` while still closing: a mission
-    start sent after the brake sets the vehicle off again.
+    and a round took up to a second. Asked again after `BRAKE_AGAIN_S` while still closing (a mission
+    start sent just before the brake sets the vehicle off again after it); a setting off under way on
+    the fish's thread sends nothing more after a brake (`VehicleLink.setting_off`).
 
     ``between_s``: wall seconds since the round before. Each fish looks that much farther ahead (at
     most `GUARD_LATE_MAX_S`): the next look may come as late, and on a saturated interpreter the
