@@ -11,8 +11,8 @@ took seconds, while the fish swam its old mission.
 The reader never waits for the machine, though: one reader thread serves
 several links, and a transfer's own thread that holds the machine (its timers)
 while it waits its turn for the interpreter would hold up every one of them.
-A message that finds the machine taken is left in an inbox, which whoever
-holds the machine empties, in order, before it lets go.
+A message that finds the machine taken is left in an inbox, in order, and the
+transfer's thread is woken to feed it to the machine.
 """
 
 from __future__ import annotations
