@@ -236,17 +236,18 @@ class Reader:
         if self.conn.closing.is_set():
             return
         last = self._telemetry.state.last_heard
-        if last is not None and not self.lost and now - last > LINK_LOST_S and self._readable(now):
-            # silence is judged from the socket: the loop may have been held up elsewhere meanwhile (other
-            # links' handlers, a thread starved of the interpreter) while this link's input waited
-            self.turn()
-            last = self._telemetry.state.last_heard
         if last is not None and not self.lost and now - last > LINK_LOST_S:
-            self.lost = True
-            self.counters.lost += 1
-            log.warning("%s: link lost (silent for %.1f s)", self.name, now - last)
-            self.events.put(LinkEvent("lost", now))
-            self._on_lost()
+            if self._readable(now):
+                # silence is judged from the socket: the loop may have been held up elsewhere meanwhile
+                # (other links' handlers, a thread starved of the interpreter) while this link's input waited
+                self.turn()
+                last = self._telemetry.state.last_heard
+            if now - last > LINK_LOST_S:
+                self.lost = True
+                self.counters.lost += 1
+                log.warning("%s: link lost (silent for %.1f s)", self.name, now - last)
+                self.events.put(LinkEvent("lost", now))
+                self._on_lost()
         if now >= self._next_heartbeat_s:
             self._next_heartbeat_s = now + HEARTBEAT_PERIOD_S
             self.conn.send_quietly(_heartbeat_msg())
